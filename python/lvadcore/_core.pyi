@@ -23,12 +23,15 @@ __all__ = [
     "__version__",
     "beat_columns",
     "channels",
+    "check_safety",
     "detect_peaks",
+    "mode_causes",
     "parameter_table",
     "preset_names",
     "preset_values",
     "pump_head",
     "run_job",
+    "safety_defaults",
     "simulate",
     "validate_params",
 ]
@@ -136,6 +139,11 @@ class BatchRunner:
     def finished(self) -> bool: ...
 
 def detect_peaks(q_p: Sequence[float], fs: float = ...) -> list[int]: ...
+def check_safety(
+    supervisor: dict[str, Any] | None = None, impairments: dict[str, Any] | None = None
+) -> None: ...
+def safety_defaults() -> dict[str, dict[str, Any]]: ...
+def mode_causes() -> list[tuple[int, str]]: ...
 
 @final
 class CnnModel:

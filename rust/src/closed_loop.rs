@@ -318,6 +318,12 @@ impl PreloadController {
 impl Controller for PreloadController {
     fn observe(&mut self, obs: &SampleObs<'_>) {
         let q = self.impairer.flow(obs.t, obs.q_p);
+        if self.started && matches!(self.feedback, Feedback::Cnn(_)) {
+            // A lost or frozen flow sample is seen at once (the sensorless loop's only input).
+            if let Some(cause) = self.supervisor.check_flow(q, 1.0 / self.fs) {
+                self.supervisor.fail(obs.t, cause);
+            }
+        }
         self.ring[(self.n % RING as u64) as usize] = q;
         let peak = self.detector.push(q);
         self.n += 1;

@@ -25,7 +25,7 @@ use crate::protocol::{Protocol, ProtocolOutput, Tuning};
 use crate::pump;
 use crate::schedule::{ChangeSpec, Schedule, ShiftSpec};
 use crate::sim::{self, SimConfig, SimOutput, SpeedProgram, CHANNELS};
-use crate::supervisor::{Impairments, Mode, SupervisorSettings};
+use crate::supervisor::{Cause, Impairments, Mode, SupervisorSettings};
 
 /// Raise the matching `lvadcore.errors` exception (falling back to the builtins).
 fn to_py(py: Python<'_>, e: &Error) -> PyErr {
@@ -379,41 +379,12 @@ fn controller_from_dict(d: &Bound<'_, PyDict>, cache: &mut ModelCache) -> PyResu
         Some(v) if !v.is_none() => Some(v.downcast_into::<PyDict>()?),
         _ => None,
     };
-    let def = SupervisorSettings::default();
-    let supervisor = match sup.as_ref() {
-        None => def,
-        Some(s) => SupervisorSettings {
-            enabled: get(s, "enabled", Some(def.enabled))?,
-            slew_rpm_s: get(s, "slew_rpm_s", Some(def.slew_rpm_s))?,
-            valid_lo: get(s, "valid_lo", Some(def.valid_lo))?,
-            valid_hi: get(s, "valid_hi", Some(def.valid_hi))?,
-            stuck_beats: get(s, "stuck_beats", Some(def.stuck_beats))?,
-            max_missing_beats: get(s, "max_missing_beats", Some(def.max_missing_beats))?,
-            recover_beats: get(s, "recover_beats", Some(def.recover_beats))?,
-        },
-    };
+    let supervisor = supervisor_from_dict(sup.as_ref())?;
     let imp = match d.get_item("impairments")? {
         Some(v) if !v.is_none() => Some(v.downcast_into::<PyDict>()?),
         _ => None,
     };
-    let di = Impairments::default();
-    let impairments = match imp.as_ref() {
-        None => di,
-        Some(m) => Impairments {
-            noise_sd: get(m, "noise_sd", Some(di.noise_sd))?,
-            bias: get(m, "bias", Some(di.bias))?,
-            scale: get(m, "scale", Some(di.scale))?,
-            dropout_p: get(m, "dropout_p", Some(di.dropout_p))?,
-            spike_p: get(m, "spike_p", Some(di.spike_p))?,
-            spike_amp: get(m, "spike_amp", Some(di.spike_amp))?,
-            stuck_from: get(m, "stuck_from", Some(di.stuck_from))?,
-            estimate_offset: get(m, "estimate_offset", Some(di.estimate_offset))?,
-            estimate_stuck_from: get(m, "estimate_stuck_from", Some(di.estimate_stuck_from))?,
-            estimate_nan_from: get(m, "estimate_nan_from", Some(di.estimate_nan_from))?,
-            estimate_fault_from: get(m, "estimate_fault_from", Some(di.estimate_fault_from))?,
-            seed: get(m, "seed", Some(di.seed))?,
-        },
-    };
+    let impairments = impairments_from_dict(imp.as_ref())?;
     let target: String = get(d, "target", Some("feedback".to_string()))?;
     let target = match target.as_str() {
         "measured" => TargetSource::Measured,
@@ -427,8 +398,6 @@ fn controller_from_dict(d: &Bound<'_, PyDict>, cache: &mut ModelCache) -> PyResu
             return Err(err(py, &ex));
         }
     };
-    supervisor.validate().map_err(|e| err(py, &e))?;
-    impairments.validate().map_err(|e| err(py, &e))?;
     Ok(ControllerSpec {
         law,
         feedback,
@@ -438,6 +407,147 @@ fn controller_from_dict(d: &Bound<'_, PyDict>, cache: &mut ModelCache) -> PyResu
         target,
         u_scale,
     })
+}
+
+const SUPERVISOR_KEYS: [&str; 8] = [
+    "enabled",
+    "slew_rpm_s",
+    "valid_lo",
+    "valid_hi",
+    "stuck_beats",
+    "max_missing_beats",
+    "recover_beats",
+    "flow_stuck_s",
+];
+
+const IMPAIRMENT_KEYS: [&str; 14] = [
+    "noise_sd",
+    "noise_rel",
+    "bias",
+    "scale",
+    "dropout_p",
+    "spike_p",
+    "spike_amp",
+    "stuck_from",
+    "flow_fault_from",
+    "estimate_offset",
+    "estimate_stuck_from",
+    "estimate_nan_from",
+    "estimate_fault_from",
+    "seed",
+];
+
+/// Refuse keys a settings dict does not know (a misspelt fault would silently do nothing).
+fn known_keys(d: &Bound<'_, PyDict>, kind: &'static str, known: &[&str]) -> PyResult<()> {
+    for k in d.keys() {
+        let name = k.str()?.to_string();
+        if !known.contains(&name.as_str()) {
+            let ex = Error::UnknownName {
+                kind,
+                name,
+                known: known.join(", "),
+            };
+            return Err(err(d.py(), &ex));
+        }
+    }
+    Ok(())
+}
+
+/// The `supervisor` dict of a closed-loop controller (missing keys take the defaults), checked.
+fn supervisor_from_dict(s: Option<&Bound<'_, PyDict>>) -> PyResult<SupervisorSettings> {
+    let def = SupervisorSettings::default();
+    let Some(s) = s else { return Ok(def) };
+    known_keys(s, "supervisor setting", &SUPERVISOR_KEYS)?;
+    let out = SupervisorSettings {
+        enabled: get(s, "enabled", Some(def.enabled))?,
+        slew_rpm_s: get(s, "slew_rpm_s", Some(def.slew_rpm_s))?,
+        valid_lo: get(s, "valid_lo", Some(def.valid_lo))?,
+        valid_hi: get(s, "valid_hi", Some(def.valid_hi))?,
+        stuck_beats: get(s, "stuck_beats", Some(def.stuck_beats))?,
+        max_missing_beats: get(s, "max_missing_beats", Some(def.max_missing_beats))?,
+        recover_beats: get(s, "recover_beats", Some(def.recover_beats))?,
+        flow_stuck_s: get(s, "flow_stuck_s", Some(def.flow_stuck_s))?,
+    };
+    out.validate().map_err(|e| err(s.py(), &e))?;
+    Ok(out)
+}
+
+/// The `impairments` dict of a closed-loop controller (missing keys take the defaults), checked.
+fn impairments_from_dict(m: Option<&Bound<'_, PyDict>>) -> PyResult<Impairments> {
+    let di = Impairments::default();
+    let Some(m) = m else { return Ok(di) };
+    known_keys(m, "impairment", &IMPAIRMENT_KEYS)?;
+    let out = Impairments {
+        noise_sd: get(m, "noise_sd", Some(di.noise_sd))?,
+        noise_rel: get(m, "noise_rel", Some(di.noise_rel))?,
+        bias: get(m, "bias", Some(di.bias))?,
+        scale: get(m, "scale", Some(di.scale))?,
+        dropout_p: get(m, "dropout_p", Some(di.dropout_p))?,
+        spike_p: get(m, "spike_p", Some(di.spike_p))?,
+        spike_amp: get(m, "spike_amp", Some(di.spike_amp))?,
+        stuck_from: get(m, "stuck_from", Some(di.stuck_from))?,
+        flow_fault_from: get(m, "flow_fault_from", Some(di.flow_fault_from))?,
+        estimate_offset: get(m, "estimate_offset", Some(di.estimate_offset))?,
+        estimate_stuck_from: get(m, "estimate_stuck_from", Some(di.estimate_stuck_from))?,
+        estimate_nan_from: get(m, "estimate_nan_from", Some(di.estimate_nan_from))?,
+        estimate_fault_from: get(m, "estimate_fault_from", Some(di.estimate_fault_from))?,
+        seed: get(m, "seed", Some(di.seed))?,
+    };
+    out.validate().map_err(|e| err(m.py(), &e))?;
+    Ok(out)
+}
+
+/// Check a closed-loop `supervisor` and `impairments` dict as a job would (None = the defaults).
+#[pyfunction]
+#[pyo3(signature = (supervisor=None, impairments=None))]
+fn check_safety(
+    supervisor: Option<&Bound<'_, PyDict>>,
+    impairments: Option<&Bound<'_, PyDict>>,
+) -> PyResult<()> {
+    supervisor_from_dict(supervisor)?;
+    impairments_from_dict(impairments)?;
+    Ok(())
+}
+
+/// The default supervisor settings and impairments (none), as the job dicts spell them.
+#[pyfunction]
+fn safety_defaults(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
+    let s = SupervisorSettings::default();
+    let sup = PyDict::new(py);
+    sup.set_item("enabled", s.enabled)?;
+    sup.set_item("slew_rpm_s", s.slew_rpm_s)?;
+    sup.set_item("valid_lo", s.valid_lo)?;
+    sup.set_item("valid_hi", s.valid_hi)?;
+    sup.set_item("stuck_beats", s.stuck_beats)?;
+    sup.set_item("max_missing_beats", s.max_missing_beats)?;
+    sup.set_item("recover_beats", s.recover_beats)?;
+    sup.set_item("flow_stuck_s", s.flow_stuck_s)?;
+    let m = Impairments::default();
+    let imp = PyDict::new(py);
+    imp.set_item("noise_sd", m.noise_sd)?;
+    imp.set_item("noise_rel", m.noise_rel)?;
+    imp.set_item("bias", m.bias)?;
+    imp.set_item("scale", m.scale)?;
+    imp.set_item("dropout_p", m.dropout_p)?;
+    imp.set_item("spike_p", m.spike_p)?;
+    imp.set_item("spike_amp", m.spike_amp)?;
+    imp.set_item("stuck_from", m.stuck_from)?;
+    imp.set_item("flow_fault_from", m.flow_fault_from)?;
+    imp.set_item("estimate_offset", m.estimate_offset)?;
+    imp.set_item("estimate_stuck_from", m.estimate_stuck_from)?;
+    imp.set_item("estimate_nan_from", m.estimate_nan_from)?;
+    imp.set_item("estimate_fault_from", m.estimate_fault_from)?;
+    imp.set_item("seed", m.seed)?;
+    let d = PyDict::new(py);
+    d.set_item("supervisor", sup)?;
+    d.set_item("impairments", imp)?;
+    Ok(d)
+}
+
+/// `(code, name)` of each cause in a closed-loop result's `modes` rows (column 2).
+#[pyfunction]
+fn mode_causes() -> Vec<(u8, &'static str)> {
+    Cause::ALL.iter().map(|c| (c.code(), c.name())).collect()
 }
 
 fn get<'py, T: FromPyObject<'py>>(
@@ -946,6 +1056,9 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(pump_head, m)?)?;
     m.add_function(wrap_pyfunction!(run_job, m)?)?;
     m.add_function(wrap_pyfunction!(detect_peaks, m)?)?;
+    m.add_function(wrap_pyfunction!(check_safety, m)?)?;
+    m.add_function(wrap_pyfunction!(safety_defaults, m)?)?;
+    m.add_function(wrap_pyfunction!(mode_causes, m)?)?;
     m.add_class::<BatchRunner>()?;
     m.add_class::<CnnModel>()?;
     m.add_class::<PyFfdl>()?;

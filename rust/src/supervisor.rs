@@ -4,7 +4,9 @@
 //! Supervisor (applied at every control update, in this order):
 //! 1. validity of the feedback: non-finite value; outside `[valid_lo, valid_hi]` (the training
 //!    range); the same value (within 1e-9 mmHg) for `stuck_beats` consecutive beats; no detected
-//!    pump-flow peak for more than `max_missing_beats` beat intervals;
+//!    pump-flow peak for more than `max_missing_beats` beat intervals; and of the pump-flow signal
+//!    itself, at every sample: a lost (non-finite) sample, or the same sample value (within 1e-9
+//!    L/min) for `flow_stuck_s` seconds (a frozen sensor; real flow is never flat that long);
 //! 2. mode: any failed check switches to FALLBACK at once (this update); the command becomes the
 //!    constant speed tuned before the controller started. Recovery rule: back to CONTROL after
 //!    `recover_beats` consecutive valid beats, the law restarting from the applied speed;
@@ -29,6 +31,8 @@ pub struct SupervisorSettings {
     pub stuck_beats: u32,
     pub max_missing_beats: f64,
     pub recover_beats: u32,
+    /// A pump-flow signal unchanged for this long (s) counts as a stuck sensor.
+    pub flow_stuck_s: f64,
 }
 
 impl Default for SupervisorSettings {
@@ -41,6 +45,7 @@ impl Default for SupervisorSettings {
             stuck_beats: 5,
             max_missing_beats: 2.0,
             recover_beats: 5,
+            flow_stuck_s: 0.25,
         }
     }
 }
@@ -85,6 +90,13 @@ impl SupervisorSettings {
                 ">= 1",
             ));
         }
+        if !(self.flow_stuck_s.is_finite() && (0.01..=10.0).contains(&self.flow_stuck_s)) {
+            return Err(Error::invalid(
+                "flow_stuck_s",
+                self.flow_stuck_s,
+                "finite, 0.01 <= value <= 10 s",
+            ));
+        }
         Ok(())
     }
 }
@@ -103,6 +115,8 @@ pub enum Cause {
     OutOfRange,
     Stuck,
     NoPeak,
+    FlowLost,
+    FlowStuck,
     Recovered,
 }
 
@@ -114,9 +128,22 @@ impl Cause {
             Cause::OutOfRange => "estimate outside the training range",
             Cause::Stuck => "estimate stuck",
             Cause::NoPeak => "no pump-flow peak",
+            Cause::FlowLost => "pump-flow sample lost",
+            Cause::FlowStuck => "pump-flow signal stuck",
             Cause::Recovered => "recovered",
         }
     }
+
+    /// Every cause, in code order.
+    pub const ALL: [Cause; 7] = [
+        Cause::Recovered,
+        Cause::NonFinite,
+        Cause::OutOfRange,
+        Cause::Stuck,
+        Cause::NoPeak,
+        Cause::FlowLost,
+        Cause::FlowStuck,
+    ];
 
     /// Stable numeric code for array outputs.
     #[must_use]
@@ -126,6 +153,8 @@ impl Cause {
             Cause::OutOfRange => 2,
             Cause::Stuck => 3,
             Cause::NoPeak => 4,
+            Cause::FlowLost => 5,
+            Cause::FlowStuck => 6,
             Cause::Recovered => 0,
         }
     }
@@ -148,6 +177,8 @@ pub struct Supervisor {
     last_value: f64,
     same_count: u32,
     valid_streak: u32,
+    flow_last: f64,
+    flow_same_s: f64,
     pub log: Vec<ModeChange>,
     /// Commands changed by the absolute or slew limits.
     pub limited: u64,
@@ -163,6 +194,8 @@ impl Supervisor {
             last_value: f64::NAN,
             same_count: 0,
             valid_streak: 0,
+            flow_last: f64::NAN,
+            flow_same_s: 0.0,
             log: Vec::with_capacity(16),
             limited: 0,
         })
@@ -188,6 +221,25 @@ impl Supervisor {
         };
         self.last_value = v;
         cause
+    }
+
+    /// Check one pump-flow sample (every `dt` s); returns the failed check, if any.
+    pub fn check_flow(&mut self, q: f64, dt: f64) -> Option<Cause> {
+        if !q.is_finite() {
+            return Some(Cause::FlowLost);
+        }
+        if (q - self.flow_last).abs() <= 1e-9 {
+            self.flow_same_s += dt;
+        } else {
+            self.flow_same_s = 0.0;
+        }
+        self.flow_last = q;
+        // The run of equal samples spans flow_same_s seconds after its first sample.
+        if self.flow_same_s + 1e-9 >= self.s.flow_stuck_s {
+            Some(Cause::FlowStuck)
+        } else {
+            None
+        }
     }
 
     /// Enter fallback (if enabled and not already there).
@@ -281,6 +333,8 @@ impl Rng {
 pub struct Impairments {
     /// White-noise SD on pump flow, L/min.
     pub noise_sd: f64,
+    /// Flow-proportional noise: the SD is `max(noise_sd, noise_rel * |flow|)` (0 = off).
+    pub noise_rel: f64,
     /// Additive bias on pump flow, L/min.
     pub bias: f64,
     /// Multiplicative scale on pump flow (1 = none).
@@ -292,6 +346,8 @@ pub struct Impairments {
     pub spike_amp: f64,
     /// From this time the flow sensor repeats its last value (infinite = never).
     pub stuck_from: f64,
+    /// Noise, bias, scale, dropouts and spikes act from this time (s; 0 = the whole run).
+    pub flow_fault_from: f64,
     /// Additive offset on the preload feedback from `estimate_fault_from`, mmHg.
     pub estimate_offset: f64,
     /// From this time the preload feedback is frozen at its current value.
@@ -306,12 +362,14 @@ impl Default for Impairments {
     fn default() -> Self {
         Impairments {
             noise_sd: 0.0,
+            noise_rel: 0.0,
             bias: 0.0,
             scale: 1.0,
             dropout_p: 0.0,
             spike_p: 0.0,
             spike_amp: 0.0,
             stuck_from: f64::INFINITY,
+            flow_fault_from: 0.0,
             estimate_offset: 0.0,
             estimate_stuck_from: f64::INFINITY,
             estimate_nan_from: f64::INFINITY,
@@ -328,6 +386,13 @@ impl Impairments {
             if !(v.is_finite() && (0.0..=50.0).contains(&v)) {
                 return Err(Error::invalid(n, v, "finite, 0 <= value <= 50 L/min"));
             }
+        }
+        if !(self.noise_rel.is_finite() && (0.0..=1.0).contains(&self.noise_rel)) {
+            return Err(Error::invalid(
+                "noise_rel",
+                self.noise_rel,
+                "finite, 0 <= value <= 1 (fraction of the flow)",
+            ));
         }
         for (n, v) in [("dropout_p", self.dropout_p), ("spike_p", self.spike_p)] {
             if !(0.0..=1.0).contains(&v) {
@@ -357,6 +422,7 @@ impl Impairments {
         }
         for (n, v) in [
             ("stuck_from", self.stuck_from),
+            ("flow_fault_from", self.flow_fault_from),
             ("estimate_stuck_from", self.estimate_stuck_from),
             ("estimate_nan_from", self.estimate_nan_from),
             ("estimate_fault_from", self.estimate_fault_from),
@@ -395,9 +461,14 @@ impl Impairer {
         if t >= m.stuck_from {
             return self.last_q;
         }
+        if t < m.flow_fault_from {
+            self.last_q = q;
+            return q;
+        }
         let mut v = q * m.scale + m.bias;
-        if m.noise_sd > 0.0 {
-            v += m.noise_sd * self.rng.normal();
+        let sd = m.noise_sd.max(m.noise_rel * q.abs());
+        if sd > 0.0 {
+            v += sd * self.rng.normal();
         }
         if m.spike_p > 0.0 && self.rng.uniform() < m.spike_p {
             v += if self.rng.uniform() < 0.5 {
@@ -460,6 +531,47 @@ mod tests {
         assert!(s.valid(65.0));
         assert_eq!(s.mode, Mode::Control);
         assert_eq!(s.log.len(), 2);
+    }
+
+    #[test]
+    fn flow_checks() {
+        let mut s = Supervisor::new(SupervisorSettings::default()).unwrap();
+        let dt = 0.005;
+        for k in 0..200 {
+            assert_eq!(s.check_flow((f64::from(k) * 0.1).sin(), dt), None);
+        }
+        assert_eq!(s.check_flow(f64::NAN, dt), Some(Cause::FlowLost));
+        // 0.25 s of one value: the 51st equal sample (50 intervals) is the first failure.
+        let mut first = None;
+        for k in 0..60 {
+            if s.check_flow(3.0, dt).is_some() && first.is_none() {
+                first = Some(k);
+            }
+        }
+        assert_eq!(first, Some(50));
+        assert_eq!(s.check_flow(3.1, dt), None);
+    }
+
+    #[test]
+    fn flow_impairments_start_at_their_onset() {
+        let m = Impairments {
+            noise_rel: 0.2,
+            bias: 1.0,
+            flow_fault_from: 10.0,
+            seed: 7,
+            ..Impairments::default()
+        };
+        let mut imp = Impairer::new(m).unwrap();
+        assert!((imp.flow(9.99, 5.0) - 5.0).abs() < 1e-15);
+        let xs: Vec<f64> = (0..20000).map(|_| imp.flow(10.0, 5.0) - 6.0).collect();
+        let mean = xs.iter().sum::<f64>() / xs.len() as f64;
+        let sd = (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / xs.len() as f64).sqrt();
+        assert!(mean.abs() < 0.03 && (sd - 1.0).abs() < 0.03, "{mean} {sd}");
+        let bad = Impairments {
+            noise_rel: 1.5,
+            ..Impairments::default()
+        };
+        assert!(Impairer::new(bad).is_err());
     }
 
     #[test]
