@@ -60,9 +60,10 @@ def close_matches(name: str, known: Iterable[str]) -> list[str]:
     return difflib.get_close_matches(name, list(known), n=3, cutoff=0.6)
 
 
-def unknown_name(kind: str, name: str, known: Iterable[str]) -> UnknownNameError:
+def unknown_name(kind: str, name: object, known: Iterable[str]) -> UnknownNameError:
     """An UnknownNameError naming `name` and listing the closest known names."""
     known = list(known)
+    name = name if isinstance(name, str) else repr(name)  # difflib compares strings only
     near = close_matches(name, known)
     listing = ", ".join(known) if len(known) <= 12 else f"{len(known)} names, see lvadcore.parameter_table()"
     if near:

@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from lvadcore.errors import FormatError, ShapeError
+from lvadcore.errors import FormatError, InvalidValueError, ShapeError
 
 if TYPE_CHECKING:
     from lvadcore.model import PreloadCnn
@@ -170,7 +170,10 @@ def save(
 
 def read_safetensors(path: str | Path) -> tuple[dict[str, NDArray[np.float32]], dict[str, str]]:
     """Tensors (F32 only) and metadata of a safetensors file, parsed with numpy alone."""
-    raw = Path(path).read_bytes()
+    try:
+        raw = Path(path).read_bytes()
+    except OSError as e:
+        raise _bad(path, f"cannot read it ({e.strerror or e})") from None
     if len(raw) < 8:
         raise _bad(path, "shorter than the 8-byte header length")
     (n,) = struct.unpack("<Q", raw[:8])
@@ -180,18 +183,38 @@ def read_safetensors(path: str | Path) -> tuple[dict[str, NDArray[np.float32]], 
         header = json.loads(raw[8 : 8 + n])
     except ValueError as e:
         raise _bad(path, f"header is not JSON ({e})") from None
+    if not isinstance(header, dict):
+        raise _bad(path, f"header is a JSON {type(header).__name__}, not an object")
     meta = header.pop("__metadata__", {}) or {}
+    if not isinstance(meta, dict):
+        raise _bad(path, f"'__metadata__' is a JSON {type(meta).__name__}, not an object")
     body = memoryview(raw)[8 + n :]
     tensors: dict[str, NDArray[np.float32]] = {}
     for name, info in header.items():
+        if not isinstance(info, dict):
+            raise _bad(path, f"tensor {name!r} is described by {info!r}, not an object")
         if info.get("dtype") != "F32":
             raise _bad(path, f"tensor {name!r} has dtype {info.get('dtype')!r}, not F32")
-        a, b = info["data_offsets"]
-        shape = tuple(int(s) for s in info["shape"])
+        offsets, dims = info.get("data_offsets"), info.get("shape")
+        if not (isinstance(offsets, list) and isinstance(dims, list)) or not (
+            _ints(offsets) and len(offsets) == 2 and _ints(dims)
+        ):
+            raise _bad(
+                path, f"tensor {name!r} has data_offsets {offsets!r} and shape {dims!r} (not integers)"
+            )
+        a, b = offsets
+        shape = tuple(dims)
+        if min(shape, default=0) < 0 or len(shape) > 8:
+            raise _bad(path, f"tensor {name!r} has shape {shape}")
         if not 0 <= a <= b <= len(body) or (b - a) != 4 * int(np.prod(shape, dtype=np.int64)):
             raise _bad(path, f"tensor {name!r} has offsets {a}..{b} that do not match shape {shape}")
         tensors[name] = np.frombuffer(body[a:b], dtype="<f4").reshape(shape).astype(np.float32)
     return tensors, {str(k): str(v) for k, v in meta.items()}
+
+
+def _ints(v: object) -> bool:
+    """A JSON list of non-bool integers."""
+    return isinstance(v, list) and all(isinstance(x, int) and not isinstance(x, bool) for x in v)
 
 
 @dataclass(frozen=True)
@@ -222,7 +245,21 @@ class NumpyCnn:
             norm = {k: float(meta[k]) for k in _NORM_KEYS}
         except ValueError as e:
             raise _bad(path, f"unreadable metadata ({e})") from None
+        for key, v in norm.items():
+            if not np.isfinite(v) or (key.endswith("_std") and v <= 0):
+                raise _bad(
+                    path,
+                    f"metadata {key!r} is {v} (allowed: finite{', > 0' if key.endswith('_std') else ''})",
+                )
+        if not 16 <= length <= 100_000:
+            raise _bad(path, f"metadata 'input_length' is {length} (allowed: 16 <= input_length <= 100000)")
+        if not isinstance(arch, list) or not all(isinstance(layer, dict) for layer in arch):
+            raise _bad(path, "metadata 'architecture' is not a JSON list of layer objects")
         _check_shapes(path, arch, tensors, length)
+        for name, t in tensors.items():
+            if not np.isfinite(t).all():
+                bad = int(np.flatnonzero(~np.isfinite(t.ravel()))[0])
+                raise _bad(path, f"tensor {name!r} has a non-finite weight at index {bad} (allowed: finite)")
         digest = checksum(tensors)
         if digest != meta["checksum"]:
             raise _bad(path, f"checksum {digest} does not match the stored {meta['checksum']}")
@@ -235,7 +272,15 @@ class NumpyCnn:
 
     def predict(self, windows: NDArray[np.floating[Any]], batch: int = 2048) -> NDArray[np.float64]:
         """Preload (mmHg) of each window: `windows` is (n, input_length) pump flow, L/min."""
-        x = np.asarray(windows, dtype=np.float64)
+        try:
+            x = np.asarray(windows, dtype=np.float64)
+        except (TypeError, ValueError) as e:
+            raise InvalidValueError(
+                f"invalid value for 'windows': {e} (allowed: real numbers, shape (n, {self.input_length}))",
+                field="windows",
+                value=str(windows)[:80],
+                allowed=f"real numbers, shape (n, {self.input_length})",
+            ) from None
         if x.ndim == 1:
             x = x[None, :]
         if x.ndim != 2 or x.shape[1] != self.input_length:
@@ -287,11 +332,27 @@ def _maxpool1d(z: NDArray[np.float64], k: int, stride: int) -> NDArray[np.float6
     return out
 
 
+_LAYER_INTS = {
+    "conv1d": ("in", "out", "kernel", "stride", "pad_left", "pad_right"),
+    "linear": ("in", "out"),
+    "maxpool1d": ("kernel", "stride"),
+}
+
+
 def _check_shapes(path: str | Path, arch: list[dict[str, Any]], tensors: dict[str, Any], length: int) -> None:
     """Walk the architecture with the signal shape and check every tensor against it."""
     channels, n, flat, i = 1, length, None, 0
     for k, layer in enumerate(arch):
         kind = layer.get("type")
+        for key in _LAYER_INTS.get(str(kind), ()):
+            v = layer.get(key)
+            lo = 0 if key.startswith("pad") else 1
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= 10**6:
+                raise _bad(path, f"architecture entry {k} ({kind}) has {key} = {v!r} (allowed: {lo}..10^6)")
+        if kind == "leaky_relu":
+            slope = layer.get("slope")
+            if isinstance(slope, bool) or not isinstance(slope, int | float) or not 0 <= slope < 1:
+                raise _bad(path, f"architecture entry {k} has slope = {slope!r} (allowed: 0 <= slope < 1)")
         if kind in ("conv1d", "linear"):
             want_w = (
                 (layer["out"], layer["in"], layer["kernel"])

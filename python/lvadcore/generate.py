@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from lvadcore import __version__, _core
+from lvadcore._spec import as_real
 from lvadcore.batch import stream
 from lvadcore.cohort import Cohort
 from lvadcore.dataset import (
@@ -98,8 +99,9 @@ def _check_speeds(speeds: Sequence[float] | None, protocol: Protocol) -> None:
         raise InvalidValueError(
             f"invalid value for 'speeds': none (allowed: {allowed})", "speeds", "", allowed
         )
-    for s in speeds:
-        if not (math.isfinite(s) and _core.SPEED_MIN_RPM <= s <= _core.SPEED_MAX_RPM):
+    for raw in speeds:
+        s = as_real("speeds", raw, allowed)
+        if not _core.SPEED_MIN_RPM <= s <= _core.SPEED_MAX_RPM:
             raise InvalidValueError(
                 f"invalid value for 'speeds': {s:g} (allowed: {allowed})", "speeds", f"{s:g}", allowed
             )
@@ -123,7 +125,9 @@ def generate(
     uses every core. `interpretation` is recorded in the manifest (the scenarios already carry it).
     """
     _check_speeds(speeds, protocol)
-    if threads is not None and (isinstance(threads, bool) or threads < 0):
+    if threads is not None and (
+        isinstance(threads, bool) or not isinstance(threads, int | np.integer) or threads < 0
+    ):
         raise InvalidValueError(
             f"invalid value for 'threads': {threads!r} (allowed: >= 0)", "threads", repr(threads), ">= 0"
         )

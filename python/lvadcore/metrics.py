@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lvadcore.errors import ShapeError
+from lvadcore.errors import InvalidValueError, ShapeError
 
 # Table III's columns: (key in `agreement`, heading).
 COLUMNS = (
@@ -34,8 +34,7 @@ COLUMNS = (
 
 def agreement(estimated: ArrayLike, measured: ArrayLike) -> dict[str, float]:
     """R, RMSE, RPC, CV (%) and bias of `estimated` against `measured`, plus n."""
-    est = np.asarray(estimated, dtype=np.float64).ravel()
-    meas = np.asarray(measured, dtype=np.float64).ravel()
+    est, meas = _reals("estimated", estimated), _reals("measured", measured)
     if est.shape != meas.shape or est.size < 2:
         raise ShapeError(
             f"invalid shapes: estimated {est.shape}, measured {meas.shape} (allowed: equal lengths >= 2)",
@@ -54,6 +53,19 @@ def agreement(estimated: ArrayLike, measured: ArrayLike) -> dict[str, float]:
         "bias": float(np.mean(d)),
         "n": float(est.size),
     }
+
+
+def _reals(field: str, values: ArrayLike) -> np.ndarray[Any, np.dtype[np.float64]]:
+    """`values` flattened to float64, or an InvalidValueError naming the argument."""
+    try:
+        return np.asarray(values, dtype=np.float64).ravel()
+    except (TypeError, ValueError) as e:
+        raise InvalidValueError(
+            f"invalid value for {field!r}: {str(values)[:80]} ({e}; allowed: a 1-D array of real numbers)",
+            field=field,
+            value=str(values)[:80],
+            allowed="a 1-D array of real numbers",
+        ) from None
 
 
 def table(rows: Mapping[str, Mapping[str, float]], average: bool = True, index_name: str = "Fold") -> Any:

@@ -15,10 +15,11 @@ tuning: among the speeds inside the box, those whose preload lies in the band co
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
 from typing import Any, Literal
 
-from lvadcore._spec import as_real
+from lvadcore._spec import as_real, unknown_name
 from lvadcore.errors import InvalidValueError
 
 ProtocolKind = Literal["training", "paper"]
@@ -51,24 +52,25 @@ class Protocol:
             )
         for name in ("t_pump_on", "t_control", "t_scenario", "t_end", "grid_step"):
             object.__setattr__(self, name, as_real(name, getattr(self, name), "finite, >= 0"))
+        if self.grid_step <= 0:
+            raise InvalidValueError(
+                f"invalid value for 'grid_step': {self.grid_step:g} (allowed: finite, > 0 rpm)",
+                "grid_step",
+                f"{self.grid_step:g}",
+                "> 0 rpm",
+            )
         if self.dt is not None:
-            object.__setattr__(self, "dt", as_real("dt", self.dt, "finite, > 0 s"))
-        for name in ("co_range", "map_range", "target"):
-            pair = tuple(as_real(name, x, "finite") for x in getattr(self, name))
-            if len(pair) != 2:
+            dt = as_real("dt", self.dt, "finite, > 0 s")
+            if dt <= 0:
                 raise InvalidValueError(
-                    f"invalid value for {name!r}: {pair!r} (allowed: a pair)", name, repr(pair), "a pair"
+                    f"invalid value for 'dt': {dt:g} (allowed: finite, > 0 s)", "dt", f"{dt:g}", "> 0 s"
                 )
-            object.__setattr__(self, name, pair)
+            object.__setattr__(self, "dt", dt)
+        object.__setattr__(self, "co_range", _pair("co_range", self.co_range, "L/min", ordered=True))
+        object.__setattr__(self, "map_range", _pair("map_range", self.map_range, "mmHg", ordered=True))
+        object.__setattr__(self, "target", _pair("target", self.target, "(CO L/min, MAP mmHg)"))
         if self.preload_band is not None:
-            band = tuple(as_real("preload_band", x, "finite, mmHg") for x in self.preload_band)
-            if len(band) != 2 or not band[0] < band[1]:
-                raise InvalidValueError(
-                    f"invalid value for 'preload_band': {band!r} (allowed: (low, high) with low < high mmHg)",
-                    "preload_band",
-                    repr(band),
-                    "(low, high) with low < high mmHg",
-                )
+            band = _pair("preload_band", self.preload_band, "mmHg", ordered=True)
             object.__setattr__(self, "preload_band", band)
         self._order("t_pump_on", 0.0, "0 s")
         if self.kind == "paper":
@@ -142,11 +144,41 @@ class Protocol:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Protocol:
+        if not isinstance(d, Mapping):
+            raise InvalidValueError(
+                f"invalid value for 'protocol': {d!r} (allowed: a mapping of Protocol fields)",
+                "protocol",
+                repr(d),
+                "a mapping",
+            )
         d = dict(d)
+        known = [f.name for f in fields(cls)]
+        for k in d:
+            if k not in known:
+                raise unknown_name("protocol field", k, known)
         for k in ("co_range", "map_range", "target", "preload_band"):
-            if d.get(k) is not None:
+            if isinstance(d.get(k), list):
                 d[k] = tuple(d[k])
         return cls(**d)
+
+
+def _pair(name: str, value: object, unit: str, *, ordered: bool = False) -> tuple[float, float]:
+    """`value` as two finite floats (low < high when `ordered`), or an InvalidValueError."""
+    allowed = f"(low, high) with low < high {unit}" if ordered else f"a pair {unit}"
+    try:
+        items = () if isinstance(value, str | bytes) else tuple(value)  # type: ignore[arg-type]
+    except TypeError:
+        items = ()
+    if len(items) != 2:
+        raise InvalidValueError(
+            f"invalid value for {name!r}: {value!r} (allowed: {allowed})", name, repr(value), allowed
+        )
+    pair = (as_real(name, items[0], allowed), as_real(name, items[1], allowed))
+    if ordered and not pair[0] < pair[1]:
+        raise InvalidValueError(
+            f"invalid value for {name!r}: {pair!r} (allowed: {allowed})", name, repr(pair), allowed
+        )
+    return pair
 
 
 __all__ = ["KINDS", "Protocol", "ProtocolKind"]

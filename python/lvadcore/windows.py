@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lvadcore import _core
+from lvadcore._spec import is_real
 from lvadcore.errors import FormatError, InvalidValueError, ShapeError
 
 F32 = NDArray[np.float32]
@@ -53,14 +54,14 @@ class WindowSettings:
                 value=repr(self.length),
                 allowed="integer >= 2",
             )
-        if not (np.isfinite(self.fs) and self.fs > 0):
+        if not (is_real(self.fs) and np.isfinite(self.fs) and self.fs > 0):
             raise InvalidValueError(
                 f"invalid value for 'fs': {self.fs!r} (allowed: finite, > 0 Hz)",
                 field="fs",
                 value=repr(self.fs),
                 allowed="finite, > 0 Hz",
             )
-        if not np.isfinite(self.t_pump_on):
+        if not (is_real(self.t_pump_on) and np.isfinite(self.t_pump_on)):
             raise InvalidValueError(
                 f"invalid value for 't_pump_on': {self.t_pump_on!r} (allowed: finite seconds)",
                 field="t_pump_on",
