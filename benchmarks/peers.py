@@ -1,0 +1,261 @@
+"""Peers side by side: lvadcore, a plain numpy/scipy `solve_ivp` implementation of the same equations,
+and SimVascular svZeroDSolver on the same pump-off loop, in one run, with the accuracy of each against
+a fine-step reference so that speed is compared at equal accuracy (issue 8, part 2).
+
+Two models, both from the `default` preset's parameters (`--preset`):
+
+- **full**: lvadcore's model as it is (septum, pericardium, EDPVR exponentials, P_thor). Peers:
+  lvadcore RK4 at 5 ms (refined by the core to its stability bound) and 1 ms; solve_ivp RK45 and
+  LSODA. Reference: lvadcore at dt = 1/32 ms.
+- **loop**: what svZeroDSolver can hold (no septum, no pericardium, P_thor = 0, one rest volume per
+  chamber; `peerlib.svzerod_model` documents each item). Peers: svZeroDSolver at 5 ms and 1 ms;
+  lvadcore on `peer_params` (a near-rigid septum). References: solve_ivp DOP853 at rtol 1e-10 with
+  an exactly rigid septum (the equations svZeroDSolver solves) for svZeroDSolver, and lvadcore at
+  1/32 ms for lvadcore; the gap between the two references is printed.
+
+Errors over the last 10 s (10 beats): |MAP - ref|, max |LVEDP - ref| per beat, RMS of the aortic and
+mitral valve flow differences, max |P_lv - ref|. Times: median, min and max of `--repeats` runs of
+the whole 120 s (setup + integration + reading the channels back). A ratio is "peer time / lvadcore
+time" against the fastest lvadcore run whose every error is at most the peer's.
+
+    python benchmarks/peers.py [--duration 120] [--repeats 5] [--quick] [--json FILE] [--markdown]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from peerlib import svzerod_model
+from peerlib.metrics import ERROR_KEYS, ERROR_LABELS, at_least_as_accurate, errors, headline
+from peerlib.model_numpy import simulate_ivp
+
+import lvadcore
+from lvadcore import _core
+
+NAMES = [r["name"] for r in _core.parameter_table()]
+# Requested steps; the core refines each to an integer fraction of 5 ms inside RK4's stability bound.
+OUR_DT = (5e-3, 0.5e-3, 0.25e-3)
+
+
+def lvadcore_run(values: dict[str, float], duration: float, dt: float) -> Callable[[], dict[str, Any]]:
+    patient = lvadcore.Patient.from_preset("default", **{k: values[k] for k in NAMES})
+
+    def go() -> dict[str, Any]:
+        t0 = time.perf_counter()
+        r = lvadcore.simulate(patient, 0, duration, dt=dt)
+        out: dict[str, Any] = {c: r[c] for c in ("p_lv", "p_ao", "q_av", "q_mt", "q_p")}
+        out.update(wall_s=time.perf_counter() - t0, h=r.h, steps=round(duration / r.h))
+        return out
+
+    return go
+
+
+def our_label(dt: float, h: float) -> str:
+    return f"lvadcore RK4 dt {dt * 1e3:g} ms" + (f" (h {h * 1e3:g} ms)" if abs(h - dt) > 1e-12 else "")
+
+
+def timed(fn: Callable[[], dict[str, Any]], repeats: int) -> tuple[dict[str, Any], list[float]]:
+    out = fn()
+    times = [out["wall_s"]]
+    for _ in range(repeats - 1):
+        times.append(fn()["wall_s"])
+    return out, times
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--preset", default="default")
+    ap.add_argument("--duration", type=float, default=120.0)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--quick", action="store_true", help="30 s runs, 5 repeats, loose references")
+    ap.add_argument("--json", metavar="FILE", help="write the rows as JSON ('-' for stdout, no table)")
+    ap.add_argument("--markdown", action="store_true", help="print the table as markdown")
+    args = ap.parse_args()
+    duration = 30.0 if args.quick else args.duration
+    repeats = max(5, args.repeats)
+    values = dict(zip(NAMES, map(float, _core.preset_values(args.preset)), strict=True))
+    loop = svzerod_model.peer_params(values)
+    t_c = values["t_c"]
+    quiet = args.json == "-"
+
+    def log(msg: str) -> None:
+        if not quiet:
+            print(msg, file=sys.stderr, flush=True)
+
+    try:
+        import svzerod
+
+        sv_version = getattr(svzerod, "__version__", "?")
+    except ImportError:
+        sv_version = None
+    import scipy
+
+    load0 = os.getloadavg()
+    rows: list[dict[str, Any]] = []
+
+    def add(
+        model: str, label: str, fn: Callable[[], dict[str, Any]], ref: dict[str, Any], n: int, **kw: Any
+    ) -> None:
+        log(f"  {model}: {label} x {n}")
+        out, times = timed(fn, n)
+        row = {
+            "model": model,
+            "peer": label,
+            "median_ms": statistics.median(times) * 1e3,
+            "min_ms": min(times) * 1e3,
+            "max_ms": max(times) * 1e3,
+            "repeats": n,
+            "steps": out.get("steps"),
+            "nfev": out.get("nfev"),
+            **errors(out, ref, t_c),
+            **headline(out, t_c),
+            **kw,
+        }
+        rows.append(row)
+
+    # --- full model -------------------------------------------------------------------------
+    log(f"reference: lvadcore dt 1/32 ms, {duration:g} s (full model)")
+    ref_full = lvadcore_run(values, duration, 1 / 32e3)()
+    for dt in OUR_DT:
+        fn = lvadcore_run(values, duration, dt)
+        h = fn()["h"]
+        add("full", our_label(dt, h), fn, ref_full, repeats, kind="lvadcore")
+    ivp = [("LSODA", 1e-4), ("LSODA", 1e-6)]
+    if not args.quick:
+        ivp.insert(0, ("RK45", 1e-6))
+    for method, tol in ivp:
+        add(
+            "full",
+            f"solve_ivp {method} rtol=atol={tol:g}",
+            lambda m=method, t=tol: simulate_ivp(values, duration, method=m, rtol=t, atol=t),
+            ref_full,
+            repeats,
+            kind="solve_ivp",
+        )
+
+    # --- svZeroDSolver loop -------------------------------------------------------------------
+    gap: dict[str, float] = {}
+    if sv_version is not None:
+        tol = 1e-8 if args.quick else 1e-10
+        log(f"reference: solve_ivp DOP853 rtol {tol:g}, rigid septum, {duration:g} s (loop)")
+        ref_exact = simulate_ivp(loop, duration, method="DOP853", rtol=tol, atol=tol, rigid_septum=True)
+        log(f"reference: lvadcore dt 1/32 ms, {duration:g} s (loop)")
+        ref_loop = lvadcore_run(loop, duration, 1 / 32e3)()
+        gap = errors(ref_loop, ref_exact, t_c)
+        model_change = {
+            k: headline(ref_loop, t_c)[k] - headline(ref_full, t_c)[k] for k in ("map_mmhg", "lvedp_mmhg")
+        }
+        for dt in OUR_DT:
+            fn = lvadcore_run(loop, duration, dt)
+            h = fn()["h"]
+            add("loop", our_label(dt, h), fn, ref_loop, repeats, kind="lvadcore")
+        for dt in (5e-3, 1e-3):
+            cfg = svzerod_model.build_config(loop, dt, duration)
+            add(
+                "loop",
+                f"svZeroDSolver {sv_version} dt {dt * 1e3:g} ms",
+                lambda c=cfg: svzerod_model.run(c),
+                ref_exact,
+                repeats,
+                kind="svzerod",
+            )
+    else:
+        model_change = {}
+        log("svzerod not installed (pip install 'lvadcore[bench]'): svZeroDSolver rows skipped")
+
+    # --- ratios at equal accuracy --------------------------------------------------------------
+    for row in rows:
+        if row["kind"] == "lvadcore":
+            continue
+        ours = [r for r in rows if r["kind"] == "lvadcore" and r["model"] == row["model"]]
+        ok = [r for r in ours if at_least_as_accurate(r, row)]
+        best = min(ok, key=lambda r: r["median_ms"]) if ok else min(ours, key=lambda r: r["median_ms"])
+        row["ratio"] = row["median_ms"] / best["median_ms"]
+        row["ratio_vs"] = best["peer"]
+        row["equal_accuracy"] = bool(ok)
+
+    load1 = os.getloadavg()
+    meta = {
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs",
+        "python": platform.python_version(),
+        "lvadcore": lvadcore.__version__,
+        "svzerod": sv_version,
+        "scipy": scipy.__version__,
+        "preset": args.preset,
+        "duration_s": duration,
+        "load_before": [round(x, 2) for x in load0],
+        "load_after": [round(x, 2) for x in load1],
+        "reference_gap_loop": gap,
+        "loop_minus_full": model_change,
+    }
+    if args.json:
+        text = json.dumps({"meta": meta, "rows": rows}, indent=1)
+        if args.json == "-":
+            print(text)
+            return
+        Path(args.json).write_text(text)
+    print_table(meta, rows, markdown=args.markdown)
+
+
+def print_table(meta: dict[str, Any], rows: list[dict[str, Any]], markdown: bool = False) -> None:
+    """The peers table (plain text or markdown)."""
+    head = ["model", "peer", "median ms", "min", "max", *[ERROR_LABELS[k] for k in ERROR_KEYS], "peer/ours"]
+    body = []
+    for r in rows:
+        ratio = ""
+        if "ratio" in r:
+            ratio = f"{r['ratio']:.1f}x" + ("" if r["equal_accuracy"] else " (ours less accurate)")
+        body.append(
+            [
+                r["model"],
+                r["peer"],
+                f"{r['median_ms']:.1f}",
+                f"{r['min_ms']:.1f}",
+                f"{r['max_ms']:.1f}",
+                *[f"{r[k]:.2g}" for k in ERROR_KEYS],
+                ratio,
+            ]
+        )
+    d = meta["duration_s"]
+    print(
+        f"Peers, {meta['preset']} patient, pump off, {d:g} s, {meta['machine']}, python {meta['python']}, "
+        f"scipy {meta['scipy']}, svzerod {meta['svzerod']}; load {meta['load_before'][0]:.1f} -> "
+        f"{meta['load_after'][0]:.1f} (1-min avg)"
+    )
+    if markdown:
+        print("| " + " | ".join(head) + " |")
+        print("|" + "---|" * len(head))
+        for b in body:
+            print("| " + " | ".join(b) + " |")
+    else:
+        widths = [max(len(h), *(len(b[i]) for b in body)) for i, h in enumerate(head)]
+        print("  ".join(h.ljust(w) for h, w in zip(head, widths, strict=True)))
+        for b in body:
+            print("  ".join(c.ljust(w) for c, w in zip(b, widths, strict=True)))
+    if meta["reference_gap_loop"]:
+        g = meta["reference_gap_loop"]
+        c = meta["loop_minus_full"]
+        print(
+            f"loop references: lvadcore (near-rigid septum) vs exactly rigid: MAP {g['map']:.2g}, LVEDP "
+            f"{g['lvedp']:.2g}, P_lv max {g['p_lv']:.2g} mmHg; the loop simplifications move MAP by "
+            f"{c['map_mmhg']:+.2f} and LVEDP by {c['lvedp_mmhg']:+.2f} mmHg from the full model"
+        )
+    print(
+        "peer/ours: peer median / median of the fastest lvadcore run that is at least as accurate in every "
+        "error column"
+    )
+
+
+if __name__ == "__main__":
+    main()
