@@ -346,9 +346,10 @@ def load(path: str | PathLike[str] | None, full: bool = False) -> dict[str, dict
     p = Path(path)
     try:
         user = tomllib.loads(p.read_text(encoding="utf-8"))
-    except OSError as e:
+    except (OSError, UnicodeDecodeError) as e:
+        why = e.strerror if isinstance(e, OSError) else f"not UTF-8 text: {e.reason}"
         raise FormatError(
-            f"invalid value for 'config': cannot read {str(p)!r} ({e.strerror})",
+            f"invalid value for 'config': cannot read {str(p)!r} ({why})",
             "config",
             str(p),
             "a TOML file",

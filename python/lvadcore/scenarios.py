@@ -274,7 +274,10 @@ def from_dict(data: Mapping[str, Any]) -> list[Scenario]:
     items = data.get("scenario")
     if not isinstance(items, list) or not items:
         raise FormatError(
-            "scenario file: expected one or more [[scenario]] tables", "scenario", repr(items), "[[scenario]]"
+            f"scenario file: 'scenario' is {items!r} (allowed: one or more [[scenario]] tables)",
+            "scenario",
+            repr(items),
+            "[[scenario]]",
         )
     out: list[Scenario] = []
     for i, item in enumerate(items):
@@ -445,7 +448,10 @@ def _shift(where: str, item: object) -> Shift:
         )
     if "volume_ml" not in d:
         raise FormatError(
-            f"{where}: missing 'volume_ml'", f"{where}.volume_ml", "", "0 < volume_ml <= 5000 mL"
+            f"{where}: missing 'volume_ml' (allowed: 0 < volume_ml <= 5000 mL)",
+            f"{where}.volume_ml",
+            "",
+            "0 < volume_ml <= 5000 mL",
         )
     vol = _real(
         f"{where}.volume_ml", d["volume_ml"], 0.0, 5000.0, "finite, 0 < volume_ml <= 5000 mL", lo_open=True
