@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import struct
 from dataclasses import dataclass
 from pathlib import Path
@@ -160,8 +161,16 @@ def save(
         "train_info": json.dumps(train_info or {}),
         "checksum": digest,
     }
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    save_file(tensors, str(path), metadata=meta)
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    # Written beside the target and renamed into place: a failed write never leaves a partial file
+    # where a good model was.
+    tmp = target.with_name(f".{target.name}.tmp-{os.getpid()}")
+    try:
+        save_file(tensors, str(tmp), metadata=meta)
+        os.replace(tmp, target)
+    finally:
+        tmp.unlink(missing_ok=True)
     return digest
 
 
@@ -209,7 +218,10 @@ def read_safetensors(path: str | Path) -> tuple[dict[str, NDArray[np.float32]], 
         if not 0 <= a <= b <= len(body) or (b - a) != 4 * int(np.prod(shape, dtype=np.int64)):
             raise _bad(path, f"tensor {name!r} has offsets {a}..{b} that do not match shape {shape}")
         tensors[name] = np.frombuffer(body[a:b], dtype="<f4").reshape(shape).astype(np.float32)
-    return tensors, {str(k): str(v) for k, v in meta.items()}
+    for k, v in meta.items():
+        if not isinstance(v, str):
+            raise _bad(path, f"metadata {k!r} is {v!r}, not a string (safetensors metadata holds strings)")
+    return tensors, dict(meta)
 
 
 def _ints(v: object) -> bool:
