@@ -3,12 +3,14 @@ SVR, nominal patient, tuned speed given) with the CNN in the loop, and with meas
 constant speed for comparison. Targets: <= 100 ms (issue 5) and <= 50 ms (issue 8) on one core.
 Prints figures only; never asserts on time.
 
-    python benchmarks/closed_loop.py [--repeats 7] [--model FILE]
+    python benchmarks/closed_loop.py [--repeats 7] [--model FILE] [--json FILE|-]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import platform
 import statistics
 import time
@@ -35,20 +37,17 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--model", default=str(DEFAULT_MODEL))
+    ap.add_argument("--json", metavar="FILE", help="write the figures as JSON ('-': stdout, no table)")
     args = ap.parse_args()
     proto = Protocol(kind="paper")
     params = list(_core.preset_values("default"))
-    t0 = time.perf_counter()
-    tuned = float(_core.run_job(proto.tune_job(params))["speed"])  # type: ignore[arg-type]
-    t_tune = time.perf_counter() - t0
+    tune_times = []
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        tuned = float(_core.run_job(proto.tune_job(params))["speed"])  # type: ignore[arg-type]
+        tune_times.append(time.perf_counter() - t0)
     model = Path(args.model)
     meta = _core.CnnModel(str(model)).metadata
-    print(
-        f"lvadcore {lvadcore.__version__}, {platform.processor() or platform.machine()}, "
-        f"python {platform.python_version()}, one core (run_job in this thread)"
-    )
-    print(f"model {model} (checksum {meta.get('checksum', '?')[:12]}); tuned speed {tuned:g} rpm")
-    print(f"speed tuning of one patient (not in the figures below): {t_tune * 1e3:.0f} ms")
     cases = [
         ("FFDL-MFAC, CNN feedback, per sample", ControllerConfig(feedback="cnn", model=str(model))),
         (
@@ -58,10 +57,7 @@ def main() -> None:
         ("FFDL-MFAC, measured feedback", ControllerConfig()),
         ("constant speed", ControllerConfig(law="constant")),
     ]
-    print(
-        f"{'120 s run':38s}"
-        f" {'median ms':>10s} {'min':>8s} {'max':>8s} {'real-time x':>12s} {'CNN calls':>10s}"
-    )
+    rows = []
     for label, cfg in cases:
         j = job(params, tuned, cfg, proto)
         res = _core.run_job(j)  # type: ignore[arg-type]  # warm-up (loads the model once)
@@ -71,9 +67,53 @@ def main() -> None:
             _core.run_job(j)  # type: ignore[arg-type]
             times.append(time.perf_counter() - t1)
         med = statistics.median(times)
+        rows.append(
+            {
+                "case": label,
+                "median_ms": med * 1e3,
+                "min_ms": min(times) * 1e3,
+                "max_ms": max(times) * 1e3,
+                "realtime_x": proto.t_end / med,
+                "cnn_calls": len(res["estimates"]),
+                "repeats": args.repeats,
+            }
+        )
+    info = {
+        "lvadcore": lvadcore.__version__,
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs",
+        "python": platform.python_version(),
+        "model": str(model),
+        "checksum": meta.get("checksum", "?")[:12],
+        "tuned_rpm": tuned,
+        "tune_ms": {
+            "median": statistics.median(tune_times) * 1e3,
+            "min": min(tune_times) * 1e3,
+            "max": max(tune_times) * 1e3,
+        },
+        "t_end_s": proto.t_end,
+        "load": os.getloadavg()[0],
+    }
+    if args.json:
+        text = json.dumps({"meta": info, "rows": rows}, indent=1)
+        if args.json == "-":
+            print(text)
+            return
+        with open(args.json, "w") as f:
+            f.write(text)
+    print(
+        f"lvadcore {info['lvadcore']}, {info['machine']}, python {info['python']}, one core (run_job in this "
+        f"thread), load {info['load']:.1f}"
+    )
+    print(f"model {model} (checksum {info['checksum']}); tuned speed {tuned:g} rpm")
+    print(f"speed tuning of one patient (not in the figures below): {info['tune_ms']['median']:.0f} ms")
+    print(
+        f"{'120 s run':38s}"
+        f" {'median ms':>10s} {'min':>8s} {'max':>8s} {'real-time x':>12s} {'CNN calls':>10s}"
+    )
+    for r in rows:
         print(
-            f"{label:38s} {med * 1e3:10.1f} {min(times) * 1e3:8.1f} {max(times) * 1e3:8.1f} "
-            f"{proto.t_end / med:12.0f} {len(res['estimates']):10d}"
+            f"{r['case']:38s} {r['median_ms']:10.1f} {r['min_ms']:8.1f} {r['max_ms']:8.1f} "
+            f"{r['realtime_x']:12.0f} {r['cnn_calls']:10d}"
         )
     print("targets: <= 100 ms (issue 5), <= 50 ms (issue 8) for the CNN-feedback run")
 

@@ -1,12 +1,14 @@
 """Benchmark: Rust CNN inference per window (issue 4 target: <= 50 us), with the shipped default
 model on real pump-flow windows, median of >= 5 repeats of 2000 windows. Prints figures only.
 
-    python benchmarks/cnn.py [--repeats 7]
+    python benchmarks/cnn.py [--repeats 7] [--windows 2000] [--json FILE|-]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import statistics
 import time
 from importlib import resources
@@ -19,12 +21,14 @@ from lvadcore import _core
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--windows", type=int, default=2000)
+    ap.add_argument("--json", metavar="FILE", help="write the figures as JSON ('-': stdout, no table)")
     args = ap.parse_args()
     path = resources.files("lvadcore") / "data" / "default_cnn.safetensors"
     model = _core.CnnModel(str(path))
     out = _core.simulate(_core.preset_values("default"), [(0.0, 2600.0)], 40.0)
     q = np.asarray(out["channels"])[[c for c, _ in _core.channels()].index("q_p")]
-    starts = np.linspace(0, q.size - 601, 2000).astype(int)
+    starts = np.linspace(0, q.size - 601, args.windows).astype(int)
     windows = np.stack([q[s : s + 600] for s in starts])
     model.predict(windows[:50])
     per = []
@@ -32,9 +36,26 @@ def main() -> None:
         t0 = time.perf_counter()
         model.predict(windows)
         per.append((time.perf_counter() - t0) / len(windows) * 1e6)
+    row = {
+        "median_us": statistics.median(per),
+        "min_us": min(per),
+        "max_us": max(per),
+        "windows": len(windows),
+        "repeats": args.repeats,
+        "input_length": model.input_length,
+        "load": os.getloadavg()[0],
+    }
+    if args.json:
+        text = json.dumps(row, indent=1)
+        if args.json == "-":
+            print(text)
+            return
+        with open(args.json, "w") as f:
+            f.write(text)
     print(
-        f"Rust CNN inference ({model.input_length} samples, default model): median {statistics.median(per):.1f} us "
-        f"per window (min {min(per):.1f}, max {max(per):.1f}) over {len(windows)} windows x {args.repeats}"
+        f"Rust CNN inference ({model.input_length} samples, default model): median {row['median_us']:.1f} us "
+        f"per window (min {row['min_us']:.1f}, max {row['max_us']:.1f}) over {len(windows)} windows x "
+        f"{args.repeats}; load {row['load']:.1f}"
     )
 
 

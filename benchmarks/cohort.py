@@ -1,15 +1,20 @@
 """Cohort generation speed: training-protocol runs (120 s each, all six scenarios) per second on 1 and
 2 threads, written to disk as `lvadcore cohort` does, and the projected time of the paper's 2400-run
-training set (target: <= 5 minutes on a 2-core machine). Prints figures only.
+training set (target: <= 5 minutes on a 2-core machine). Median, min and max of `--repeats`
+measurements of `--runs` runs each. Prints figures only.
 
 Wall time depends on what else the machine runs; process CPU time per run is printed too, and the
 projection from it assumes the cores are otherwise idle.
+
+    python benchmarks/cohort.py [--runs 24] [--repeats 5] [--json FILE|-]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import statistics
 import tempfile
 import time
 
@@ -22,29 +27,57 @@ FULL = 2400
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--runs", type=int, default=48, help="runs per measurement (multiple of 12; default 48)")
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--runs", type=int, default=24, help="runs per measurement (multiple of 12; default 24)")
+    ap.add_argument("--repeats", type=int, default=5, help="measurements per thread count (default 5)")
+    ap.add_argument("--json", metavar="FILE", help="write the figures as JSON ('-': stdout, no table)")
     args = ap.parse_args()
     n_pat = max(1, args.runs // 12)
     cohort = make_cohort(n_pat, 1)
     # 6 scenarios x 2 speeds (the ends of the paper's 2000-3400 rpm) per patient: the full set's mix.
     scen, speeds = sc.select("all"), [2000.0, 3400.0]
-    print(
-        f"cohort benchmark: {n_pat} patients x 6 scenarios x {len(speeds)} speeds, 120 s runs; "
-        f"cpus={os.cpu_count()}"
-    )
+    rows = []
     for threads in (1, 2):
-        with tempfile.TemporaryDirectory() as d:
-            c0, t0 = time.process_time(), time.perf_counter()
-            rep = generate(cohort, scen, speeds, Protocol(), d, threads=threads, progress=False)
-            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-        n = rep.ran
-        rate = n / wall
+        rates, cpu_per_run = [], []
+        for _ in range(args.repeats):
+            with tempfile.TemporaryDirectory() as d:
+                c0, t0 = time.process_time(), time.perf_counter()
+                rep = generate(cohort, scen, speeds, Protocol(), d, threads=threads, progress=False)
+                wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            rates.append(rep.ran / wall)
+            cpu_per_run.append(cpu / rep.ran)
+        med = statistics.median(rates)
+        rows.append(
+            {
+                "threads": threads,
+                "runs": n_pat * len(scen) * len(speeds),
+                "repeats": args.repeats,
+                "median_runs_s": med,
+                "min_runs_s": min(rates),
+                "max_runs_s": max(rates),
+                "cpu_ms_per_run": statistics.median(cpu_per_run) * 1e3,
+                "full_set_min_wall": FULL / med / 60,
+                "full_set_min_cpu": FULL * statistics.median(cpu_per_run) / threads / 60,
+            }
+        )
+    out = {"rows": rows, "cpus": os.cpu_count(), "load": os.getloadavg()[0], "full_runs": FULL}
+    if args.json:
+        text = json.dumps(out, indent=1)
+        if args.json == "-":
+            print(text)
+            return
+        with open(args.json, "w") as f:
+            f.write(text)
+    print(
+        f"cohort benchmark: {n_pat} patients x 6 scenarios x {len(speeds)} speeds, 120 s runs, "
+        f"x {args.repeats}; cpus={os.cpu_count()}, load {out['load']:.1f}"
+    )
+    for r in rows:
         print(
-            f"  threads={threads}: {n} runs in {wall:.1f} s = {rate:.2f} runs/s; "
-            f"CPU {cpu / n * 1e3:.0f} ms/run; "
-            f"2400 runs projected {FULL / rate / 60:.1f} min (wall), "
-            f"{FULL * cpu / n / threads / 60:.1f} min (CPU time / {threads} idle cores)"
+            f"  threads={r['threads']}: {r['median_runs_s']:.2f} runs/s (min {r['min_runs_s']:.2f}, max "
+            f"{r['max_runs_s']:.2f}); CPU {r['cpu_ms_per_run']:.0f} ms/run; 2400 runs projected "
+            f"{r['full_set_min_wall']:.1f} min (wall), {r['full_set_min_cpu']:.1f} min (CPU time / "
+            f"{r['threads']} idle cores)"
         )
 
 
