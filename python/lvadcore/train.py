@@ -49,6 +49,9 @@ class TrainConfig:
     threads: int = 2
     # "constant" (the paper states none) or "cosine": lr * (0.01 + 0.99 * (1 + cos(pi * it / iters)) / 2).
     lr_schedule: str = "constant"
+    # Augmentation: white Gaussian noise of this SD (L/min) added to every training batch, drawn from
+    # its own generator seeded with `seed`, so the batch order is the same with and without it. 0: off.
+    noise_sd: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("iterations", "batch_size", "threads"):
@@ -66,6 +69,13 @@ class TrainConfig:
                 field="lr_schedule",
                 value=repr(self.lr_schedule),
                 allowed="constant, cosine",
+            )
+        if not (math.isfinite(self.noise_sd) and 0.0 <= self.noise_sd <= 10.0):
+            raise InvalidValueError(
+                f"invalid value for 'noise_sd': {self.noise_sd!r} (allowed: finite, 0 <= SD <= 10 L/min)",
+                field="noise_sd",
+                value=repr(self.noise_sd),
+                allowed="0 <= SD <= 10 L/min",
             )
         if not (math.isfinite(self.lr) and self.lr > 0):
             raise InvalidValueError(
@@ -119,6 +129,7 @@ def fit(
     )
     y_norm = (ys - model.output_mean) / model.output_std
     gen = torch.Generator().manual_seed(cfg.seed)
+    noise_gen = torch.Generator().manual_seed(cfg.seed)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     loss_fn = torch.nn.MSELoss()
     batch = min(cfg.batch_size, len(xs))
@@ -136,7 +147,10 @@ def fit(
             for group in opt.param_groups:
                 group["lr"] = cfg.lr * (0.01 + 0.99 * 0.5 * (1.0 + math.cos(math.pi * it / cfg.iterations)))
         opt.zero_grad(set_to_none=True)
-        loss = loss_fn(model.forward_normalised(xs[idx]), y_norm[idx])
+        xb = xs[idx]
+        if cfg.noise_sd > 0:
+            xb = xb + cfg.noise_sd * torch.randn(xb.shape, generator=noise_gen)
+        loss = loss_fn(model.forward_normalised(xb), y_norm[idx])
         loss.backward()
         opt.step()
         losses[it] = float(loss.detach())

@@ -34,6 +34,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lr", type=float, default=1e-3, help="learning rate (1e-3)")
     parser.add_argument("--lr-schedule", default="constant", choices=["constant", "cosine"])
     parser.add_argument("--seed", type=int, default=0, help="seed of folds, init, shuffling, dropout (0)")
+    parser.add_argument(
+        "--augment-noise",
+        type=float,
+        default=0.0,
+        metavar="SD",
+        help="add white noise of this SD (L/min) to every training batch (0: off)",
+    )
     parser.add_argument("--threads", type=int, default=2, help="torch threads (2)")
     parser.add_argument(
         "--t-pump-on",
@@ -102,6 +109,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         threads=args.threads,
         lr_schedule=args.lr_schedule,
+        noise_sd=args.augment_noise,
     )
     settings = WindowSettings(t_pump_on=args.t_pump_on)
     t0 = time.perf_counter()
