@@ -197,7 +197,9 @@ class ControllerConfig:
                     value=str(path),
                     allowed="an existing lvadcore-cnn-1 file",
                 )
-            _core.CnnModel(str(path))  # the format, shape and checksum checks, before any batch
+            from lvadcore.export import load_rust
+
+            load_rust(path)  # the format, shape and checksum checks, before any batch
             object.__setattr__(self, "model", str(path.resolve()))
         elif self.model is not None:
             object.__setattr__(self, "model", str(Path(self.model).resolve()))

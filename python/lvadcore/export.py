@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from lvadcore.errors import FormatError, InvalidValueError, ShapeError
+from lvadcore.errors import FormatError, InvalidValueError, LvadError, ShapeError
 
 if TYPE_CHECKING:
     from lvadcore.model import PreloadCnn
@@ -409,13 +409,29 @@ def numpy_forward(path: str | Path, windows: NDArray[np.floating[Any]]) -> NDArr
     return NumpyCnn.load(path).predict(windows)
 
 
+def load_rust(path: str | Path = DEFAULT_MODEL) -> Any:
+    """The Rust `_core.CnnModel` of a CNN file; its errors name the file."""
+    from lvadcore import _core
+
+    try:
+        return _core.CnnModel(str(path))
+    except LvadError as e:
+        if str(path) in str(e):
+            raise
+        raise type(e)(
+            f"invalid CNN file {str(path)!r}: {e} (allowed: a '{FORMAT}' safetensors file)",
+            e.field,
+            e.value or str(path),
+            e.allowed,
+        ) from None
+
+
 def load_estimator(path: str | Path = DEFAULT_MODEL) -> Any:
     """The fastest available engine for a CNN file: the Rust `_core.CnnModel` if built, else numpy."""
     from lvadcore import _core
 
-    rust = getattr(_core, "CnnModel", None)
-    if rust is not None:
-        return rust(str(path))
+    if getattr(_core, "CnnModel", None) is not None:
+        return load_rust(path)
     return NumpyCnn.load(path)
 
 
@@ -426,6 +442,7 @@ __all__ = [
     "checksum",
     "fold",
     "load_estimator",
+    "load_rust",
     "numpy_forward",
     "read_safetensors",
     "save",

@@ -39,8 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from lvadcore import _core
-    from lvadcore.export import DEFAULT_MODEL, NumpyCnn, load_estimator
+    from lvadcore.export import DEFAULT_MODEL, NumpyCnn, load_estimator, load_rust
     from lvadcore.metrics import agreement, table
     from lvadcore.windows import WindowSettings, load_cohort
 
@@ -49,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     if args.engine == "numpy":
         engine = NumpyCnn.load(path)
     elif args.engine == "rust":
-        engine = _core.CnnModel(str(path))
+        engine = load_rust(path)
     else:
         engine = load_estimator(path)
     windows = load_cohort(args.data, WindowSettings(t_pump_on=args.t_pump_on))
