@@ -65,10 +65,11 @@ lint: venv ## cargo fmt --check, clippy -D warnings (with and without pyo3), ruf
 stubtest: build ## check python/lvadcore/_core.pyi against the built extension
 	$(PY) -m mypy.stubtest lvadcore._core
 
-bench: build ## run every benchmarks/*.py (they print figures)
-	@shopt -s nullglob; files=(benchmarks/*.py); \
-	if [ $${#files[@]} -eq 0 ]; then echo "no benchmarks/*.py yet"; fi; \
-	for f in "$${files[@]}"; do echo "== $$f"; $(PY) "$$f"; done
+# BENCH_ARGS: e.g. --quick (a fast pass), --markdown (the README tables), --no-peers, --json FILE.
+BENCH_ARGS ?=
+
+bench: build ## every benchmark in one table, then the peers (svZeroDSolver, solve_ivp); BENCH_ARGS=--quick
+	$(PY) benchmarks/run_all.py $(BENCH_ARGS)
 
 clean: ## remove build outputs, caches and demo output (keeps .venv)
 	cargo clean

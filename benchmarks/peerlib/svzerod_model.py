@@ -146,6 +146,8 @@ def build_config(p: Mapping[str, float], dt: float, duration: float) -> dict[str
             "number_of_time_pts_per_cardiac_cycle": pts,
             "cardiac_period": t_c,
             "output_all_cycles": True,
+            # record at 200 Hz, as lvadcore does (every step when dt = 5 ms)
+            "output_interval": max(1, round(1.0 / (200.0 * dt))),
             "output_variable_based": True,
             "steady_initial": False,
         },
@@ -206,7 +208,7 @@ def initial_condition(p: Mapping[str, float]) -> dict[str, float]:
 
 def run(config: dict[str, Any], fs: float = 200.0) -> dict[str, Any]:
     """Solve with svzerod and return lvadcore-like 200 Hz channels (mmHg, L/min) and the wall time
-    of setup + solve + reading the five channels back."""
+    of setup + solve + reading the four channels back."""
     import svzerod
 
     t0 = time.perf_counter()
@@ -220,14 +222,14 @@ def run(config: dict[str, Any], fs: float = 200.0) -> dict[str, Any]:
     }
     times = np.asarray(solver.get_times())
     wall = time.perf_counter() - t0
-    sp = config["simulation_parameters"]
-    dt = sp["cardiac_period"] / (sp["number_of_time_pts_per_cardiac_cycle"] - 1)
-    stride = round(1.0 / fs / dt)
+    stride = max(1, round(1.0 / fs / float(times[1] - times[0])))
     n = round(times[-1] * fs)
     out: dict[str, Any] = {}
     for k, v in raw.items():
         arr = np.asarray(v)[: n * stride : stride]
         out[k] = arr * (ML_S_TO_L_MIN if k.startswith("q_") else 1.0)
     out["q_p"] = np.zeros(n)
-    out.update(t=times[: n * stride : stride], wall_s=wall, steps=len(times) - 1)
+    sp = config["simulation_parameters"]
+    steps = sp["number_of_cardiac_cycles"] * (sp["number_of_time_pts_per_cardiac_cycle"] - 1)
+    out.update(t=times[: n * stride : stride], wall_s=wall, steps=steps)
     return out

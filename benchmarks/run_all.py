@@ -1,0 +1,293 @@
+"""Run every benchmark and print one table (`make bench`): median, min and max of >= 5 runs each.
+
+Rows: the 120 s closed loop with the CNN in the loop (ms, real-time factor), the cost per RK4
+integration step, cohort throughput on 1 and 2 threads, Rust CNN inference per window, torch
+training per Adam iteration and per epoch, and the projected time of `lvadcore reproduce --full`
+from those per-stage costs and the full sizes of `lvadcore.reproduce_config.FULL`. Then the peers
+table of benchmarks/peers.py (svZeroDSolver and solve_ivp at equal accuracy).
+
+Each script runs in its own process (`--json -`), one after the other; the 1-minute load average
+before each is printed beside its row, since other work on the machine slows every figure.
+
+    python benchmarks/run_all.py [--quick] [--markdown] [--no-peers] [--json FILE] [--from-json FILE]
+
+`--markdown` prints the tables as they appear in README.md; `--from-json FILE` re-renders a saved
+run without measuring again.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+
+def scripts(quick: bool) -> dict[str, list[str]]:
+    """The scripts and their arguments (`--quick`: smaller sizes, still >= 5 repeats)."""
+    if quick:
+        return {
+            "simulate": ["--repeats", "5"],
+            "closed_loop": ["--repeats", "5"],
+            "cnn": ["--repeats", "5", "--windows", "500"],
+            "cohort": ["--runs", "12", "--repeats", "5"],
+            "train": ["--iterations", "5"],
+            "peers": ["--quick"],
+        }
+    return {
+        "simulate": ["--repeats", "7"],
+        "closed_loop": ["--repeats", "7"],
+        "cnn": ["--repeats", "7", "--windows", "2000"],
+        "cohort": ["--runs", "24", "--repeats", "5"],
+        "train": ["--iterations", "7"],
+        "peers": ["--repeats", "5"],
+    }
+
+
+def measure(quick: bool, peers: bool) -> dict[str, Any]:
+    results: dict[str, Any] = {
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs",
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "quick": quick,
+        "started": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+    }
+    for name, extra in scripts(quick).items():
+        if name == "peers" and not peers:
+            continue
+        load = os.getloadavg()[0]
+        print(f"== benchmarks/{name}.py {' '.join(extra)} (load {load:.1f})", file=sys.stderr, flush=True)
+        t0 = time.perf_counter()
+        proc = subprocess.run(
+            [sys.executable, str(HERE / f"{name}.py"), *extra, "--json", "-"],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+        if proc.returncode != 0:
+            print(proc.stderr[-2000:], file=sys.stderr)
+            results[name] = {
+                "error": proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "failed"
+            }
+        else:
+            results[name] = json.loads(proc.stdout)
+        results[name]["_load"] = load
+        results[name]["_wall_s"] = time.perf_counter() - t0
+    try:
+        from lvadcore import __version__
+
+        results["lvadcore"] = __version__
+    except ImportError:
+        results["lvadcore"] = "?"
+    return results
+
+
+def _fmt(x: float, digits: int = 3) -> str:
+    if x >= 100:
+        return f"{x:.0f}"
+    return f"{x:.{digits}g}"
+
+
+def rows(res: dict[str, Any]) -> list[list[str]]:
+    """[what, median, min, max, unit, note, load] for each figure."""
+    out: list[list[str]] = []
+
+    def ok(name: str) -> bool:
+        return name in res and "error" not in res[name]
+
+    def load(name: str) -> str:
+        return f"{res[name]['_load']:.1f}"
+
+    cl = sim = co = cnn = tr = None
+    if ok("closed_loop"):
+        cl = res["closed_loop"]
+        r = next(r for r in cl["rows"] if r["case"].startswith("FFDL-MFAC, CNN feedback, per sample"))
+        rt = cl["meta"]["t_end_s"] / (r["median_ms"] / 1e3)
+        out.append(
+            [
+                "120 s closed loop, FFDL-MFAC with the CNN in the loop (one core)",
+                _fmt(r["median_ms"]),
+                _fmt(r["min_ms"]),
+                _fmt(r["max_ms"]),
+                "ms",
+                f"{rt:.0f} x real time; {r['cnn_calls']} CNN calls",
+                load("closed_loop"),
+            ]
+        )
+    if ok("simulate"):
+        sim = res["simulate"]
+        r = sim["rows"][0]
+        ns = sorted(r["ns_per_step"])
+        out.append(
+            [
+                f"cost per RK4 step ({r['case']}, h {r['h_s'] * 1e3:g} ms, 4 RHS calls)",
+                _fmt(ns[len(ns) // 2]),
+                _fmt(ns[0]),
+                _fmt(ns[-1]),
+                "ns",
+                f"120 s run {r['median_ms']:.1f} ms = {r['realtime_x']:.0f} x real time",
+                load("simulate"),
+            ]
+        )
+    if ok("cohort"):
+        co = res["cohort"]
+        for r in co["rows"]:
+            out.append(
+                [
+                    f"cohort generation, 120 s training runs to disk, {r['threads']} thread(s)",
+                    _fmt(r["median_runs_s"]),
+                    _fmt(r["min_runs_s"]),
+                    _fmt(r["max_runs_s"]),
+                    "runs/s",
+                    f"2400 runs: {r['full_set_min_wall']:.1f} min",
+                    load("cohort"),
+                ]
+            )
+    if ok("cnn"):
+        cnn = res["cnn"]
+        out.append(
+            [
+                f"Rust CNN inference, {cnn['input_length']}-sample window (batch of {cnn['windows']})",
+                _fmt(cnn["median_us"]),
+                _fmt(cnn["min_us"]),
+                _fmt(cnn["max_us"]),
+                "us",
+                "",
+                load("cnn"),
+            ]
+        )
+    if ok("train"):
+        tr = res["train"]
+        out.append(
+            [
+                f"torch training, Adam iteration at batch {tr['batch_size']} ({tr['threads']} threads)",
+                _fmt(tr["median_s"]),
+                _fmt(tr["min_s"]),
+                _fmt(tr["max_s"]),
+                "s",
+                f"torch {tr['torch']}",
+                load("train"),
+            ]
+        )
+        out.append(
+            [
+                f"torch training, epoch of the paper's set ({tr['iterations_per_epoch']:.0f} iterations)",
+                _fmt(tr["epoch_s"]),
+                _fmt(tr["epoch_min_s"]),
+                _fmt(tr["epoch_max_s"]),
+                "s",
+                f"{tr['windows_per_run']:.0f} windows/run x 2400 runs x 9/10",
+                load("train"),
+            ]
+        )
+    proj = projection(cl, co, tr)
+    if proj:
+        out.append(
+            [
+                "projected `lvadcore reproduce --full` (sum of the stages below)",
+                _fmt(proj["total"][0]),
+                _fmt(proj["total"][1]),
+                _fmt(proj["total"][2]),
+                "min",
+                "; ".join(f"{k} {v[0]:.1f}" for k, v in proj.items() if k != "total") + " min",
+                "",
+            ]
+        )
+    return out
+
+
+def projection(cl: Any, co: Any, tr: Any) -> dict[str, tuple[float, float, float]]:
+    """(median, min, max) minutes of each `reproduce --full` stage from the measured costs: the
+    training cohort at the 2-thread rate; CV folds x iterations and the final model's iterations
+    at the measured Adam iteration; the evaluation's tune jobs and patients x scenarios x
+    (CNN, measured, constant) closed-loop runs on one core, divided by the measured 2-thread
+    speed-up of the cohort. Window extraction, I/O of the CV stage and the report are not counted."""
+    if cl is None or co is None or tr is None:
+        return {}
+    from lvadcore.reproduce_config import FULL
+
+    tc, te = FULL["train_cohort"], FULL["test_cohort"]
+    n_train = tc["patients"] * 6 * len(tc["speeds"])
+    folds, iters = FULL["cv"]["folds"], FULL["training"]["iterations"]
+    n_test = te["patients"]
+    r1 = next(r for r in co["rows"] if r["threads"] == 1)
+    r2 = next(r for r in co["rows"] if r["threads"] == 2)
+    speedup = r2["median_runs_s"] / r1["median_runs_s"]
+    by = {r["case"]: r for r in cl["rows"]}
+    variants = [
+        by["FFDL-MFAC, CNN feedback, per sample"],
+        by["FFDL-MFAC, measured feedback"],
+        by["constant speed"],
+    ]
+    stages: dict[str, tuple[float, float, float]] = {}
+    stages["train_data"] = (
+        n_train / r2["median_runs_s"] / 60,
+        n_train / r2["max_runs_s"] / 60,
+        n_train / r2["min_runs_s"] / 60,
+    )
+    stages["cv"] = tuple(folds * iters * tr[k] / 60 for k in ("median_s", "min_s", "max_s"))  # type: ignore[assignment]
+    stages["model"] = tuple(iters * tr[k] / 60 for k in ("median_s", "min_s", "max_s"))  # type: ignore[assignment]
+    tune = cl["meta"]["tune_ms"]
+    stages["evaluate"] = tuple(  # type: ignore[assignment]
+        (n_test * tune[t] + n_test * 6 * sum(v[k] for v in variants)) / 1e3 / speedup / 60
+        for t, k in (("median", "median_ms"), ("min", "min_ms"), ("max", "max_ms"))
+    )
+    stages["total"] = tuple(sum(s[i] for s in stages.values()) for i in range(3))  # type: ignore[assignment]
+    return stages
+
+
+def render(res: dict[str, Any], markdown: bool) -> None:
+    head = ["what", "median", "min", "max", "unit", "note", "load"]
+    body = rows(res)
+    print(
+        f"lvadcore {res.get('lvadcore', '?')} benchmarks{' (--quick)' if res.get('quick') else ''}, "
+        f"{res['machine']}, python {res['python']}, {res['started']}; load = 1-minute load average "
+        "before each script"
+    )
+    if markdown:
+        print("| " + " | ".join(head) + " |")
+        print("|---|--:|--:|--:|---|---|--:|")
+        for b in body:
+            print("| " + " | ".join(b) + " |")
+    else:
+        widths = [max(len(h), *(len(b[i]) for b in body)) if body else len(h) for i, h in enumerate(head)]
+        print("  ".join(h.ljust(w) for h, w in zip(head, widths, strict=True)))
+        for b in body:
+            print("  ".join(c.ljust(w) for c, w in zip(b, widths, strict=True)))
+    for name in ("simulate", "closed_loop", "cnn", "cohort", "train", "peers"):
+        if name in res and "error" in res[name]:
+            print(f"{name}: not measured ({res[name]['error']})")
+    if "peers" in res and "error" not in res["peers"]:
+        import peers
+
+        print()
+        peers.print_table(res["peers"]["meta"], res["peers"]["rows"], markdown=markdown)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="smaller sizes (still >= 5 repeats), 30 s peers")
+    ap.add_argument("--markdown", action="store_true", help="print the README tables (markdown)")
+    ap.add_argument("--no-peers", action="store_true", help="skip benchmarks/peers.py (the slowest part)")
+    ap.add_argument("--json", metavar="FILE", help="also save every script's figures to FILE")
+    ap.add_argument("--from-json", metavar="FILE", help="render a saved run instead of measuring")
+    args = ap.parse_args()
+    if args.from_json:
+        res = json.loads(Path(args.from_json).read_text())
+    else:
+        res = measure(args.quick, peers=not args.no_peers)
+        if args.json:
+            Path(args.json).write_text(json.dumps(res, indent=1))
+    render(res, args.markdown)
+
+
+if __name__ == "__main__":
+    main()
