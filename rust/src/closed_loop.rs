@@ -155,6 +155,8 @@ pub struct LoopReport {
     pub modes: Vec<ModeChange>,
     /// Control updates whose command the supervisor changed (limits or slew).
     pub supervised: u64,
+    /// The first time an impairment changed a signal the loop sees (NaN = never).
+    pub fault_seen_t: f64,
 }
 
 impl PreloadController {
@@ -257,6 +259,7 @@ impl PreloadController {
             estimates: self.estimates,
             modes: self.supervisor.log,
             supervised: self.supervisor.limited,
+            fault_seen_t: self.impairer.first_effect,
         }
     }
 

@@ -262,6 +262,7 @@ fn job_output_to_dict(py: Python<'_>, out: JobOutput) -> PyResult<Bound<'_, PyDi
                 PyArray1::from_vec(py, modes).reshape([report.modes.len(), 3])?,
             )?;
             d.set_item("supervised", report.supervised)?;
+            d.set_item("fault_seen_t", report.fault_seen_t)?;
             let rows: Vec<f64> = est
                 .iter()
                 .flat_map(|e| [e.t_peak, e.t_onset, e.estimate, e.measured])

@@ -439,6 +439,8 @@ impl Impairments {
 #[derive(Debug, Clone)]
 pub struct Impairer {
     pub m: Impairments,
+    /// The first time a signal the loop sees differed from the true one (NaN = never).
+    pub first_effect: f64,
     rng: Rng,
     last_q: f64,
     frozen_estimate: Option<f64>,
@@ -449,6 +451,7 @@ impl Impairer {
         m.validate()?;
         Ok(Impairer {
             rng: Rng::new(m.seed),
+            first_effect: f64::NAN,
             m,
             last_q: 0.0,
             frozen_estimate: None,
@@ -457,6 +460,25 @@ impl Impairer {
 
     /// The pump-flow sample the loop sees at `t`.
     pub fn flow(&mut self, t: f64, q: f64) -> f64 {
+        let v = self.flow_inner(t, q);
+        self.note(t, q, v);
+        v
+    }
+
+    /// The preload feedback value the loop sees at `t`.
+    pub fn estimate(&mut self, t: f64, v: f64) -> f64 {
+        let out = self.estimate_inner(t, v);
+        self.note(t, v, out);
+        out
+    }
+
+    fn note(&mut self, t: f64, truth: f64, seen: f64) {
+        if self.first_effect.is_nan() && truth.to_bits() != seen.to_bits() {
+            self.first_effect = t;
+        }
+    }
+
+    fn flow_inner(&mut self, t: f64, q: f64) -> f64 {
         let m = &self.m;
         if t >= m.stuck_from {
             return self.last_q;
@@ -484,8 +506,7 @@ impl Impairer {
         v
     }
 
-    /// The preload feedback value the loop sees at `t`.
-    pub fn estimate(&mut self, t: f64, v: f64) -> f64 {
+    fn estimate_inner(&mut self, t: f64, v: f64) -> f64 {
         if t >= self.m.estimate_nan_from {
             return f64::NAN;
         }
@@ -563,10 +584,12 @@ mod tests {
         };
         let mut imp = Impairer::new(m).unwrap();
         assert!((imp.flow(9.99, 5.0) - 5.0).abs() < 1e-15);
+        assert!(imp.first_effect.is_nan());
         let xs: Vec<f64> = (0..20000).map(|_| imp.flow(10.0, 5.0) - 6.0).collect();
         let mean = xs.iter().sum::<f64>() / xs.len() as f64;
         let sd = (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / xs.len() as f64).sqrt();
         assert!(mean.abs() < 0.03 && (sd - 1.0).abs() < 0.03, "{mean} {sd}");
+        assert!((imp.first_effect - 10.0).abs() < 1e-15);
         let bad = Impairments {
             noise_rel: 1.5,
             ..Impairments::default()

@@ -1,0 +1,101 @@
+"""`lvadcore faults`: the fault campaign of the supervised sensorless loop (faults x scenarios x patients)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+NAME = "faults"
+HELP = "fault campaign: sensor/estimator faults x scenarios x patients against constant speed"
+
+DESCRIPTION = """\
+Fault campaign of the sensorless FFDL-MFAC (CNN in the loop) with the safety supervisor. A fresh
+cohort (--patients, --seed; not the CNN's training seed) runs the paper protocol (pump on at 25 s,
+constant speed tuned to CO 4-6 L/min and MAP 70-90 mmHg, controller from 50 s, scenario at 70 s, end
+at 120 s). Per patient x scenario: one constant-speed baseline and one run per fault, injected at
+--onset (default t_scenario + 10 s).
+
+Faults (--faults, comma list or 'all'): none, noise_paper (0.38 L/min), noise_hvad (max(1 L/min,
+20 %)), noise_rmse (1.6 L/min), bias (+1 L/min), scale (+20 %), dropout (1 % of samples lost),
+spikes, flow_stuck, estimate_offset (+8 mmHg), estimate_range (+60 mmHg, out of range),
+estimate_stuck, estimate_nan.
+
+Reported per fault and overall: speed-limit violations (samples outside 1800-4000 rpm), slew
+violations (steps above the slew limit), fallback latency in beats (bound: 1 beat for instantly
+detectable faults, 5 for the stuck estimate), suction and congestion time (s of beats with preload
+< 0 / > 20 mmHg after t_control) against the constant-speed baselines, and whether each fault is no
+worse than constant speed.
+
+Output DIR: faults.json (summary, targets, config, every run with its mode log), summary.csv,
+runs.csv, baselines.csv, report.md. Exit status 0 when every target holds, 3 when one does not.
+
+Example (the full campaign, 20 x 6 x 13 = 1,560 faulted runs):
+  lvadcore faults --patients 20 --seed 1001 --out out/faults-20
+"""
+
+#: Exit status when the campaign ran but a target failed (violations, late fallback, worse than
+#: constant speed, failed runs).
+EXIT_TARGET_MISSED = 3
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.description = DESCRIPTION
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.add_argument("--patients", type=int, default=20, metavar="N", help="unseen patients (20)")
+    parser.add_argument("--seed", type=int, default=1001, help="cohort seed, not the training one (1001)")
+    parser.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    parser.add_argument("--faults", default="all", metavar="LIST", help="comma list or 'all' (default)")
+    parser.add_argument("--scenarios", default="all", metavar="LIST", help="comma list or 'all' (default)")
+    parser.add_argument(
+        "--model", default=None, metavar="FILE", help="CNN weight file (default: the one shipped)"
+    )
+    parser.add_argument("--threads", type=int, default=0, metavar="T", help="worker threads (0 = every core)")
+    parser.add_argument(
+        "--onset", type=float, default=None, metavar="S", help="fault onset, s (t_scenario + 10)"
+    )
+    parser.add_argument(
+        "--slew", type=float, default=None, metavar="RPM_S", help="supervisor slew limit, rpm/s (100)"
+    )
+    parser.add_argument("--preset", default="default", help="preset the cohort scales (default)")
+    parser.add_argument("--spread", type=float, default=0.2, help="relative spread of each factor (0.2)")
+    g = parser.add_argument_group("protocol times (s; defaults are the paper's)")
+    for name, default in (("t-pump-on", 25.0), ("t-control", 50.0), ("t-scenario", 70.0), ("t-end", 120.0)):
+        g.add_argument(f"--{name}", type=float, default=default, metavar="S", help=f"({default:g})")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--json", action="store_true", help="print the summary and targets as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    from lvadcore.faults import SupervisorConfig, run_campaign
+    from lvadcore.protocol import Protocol
+
+    protocol = Protocol(
+        kind="paper",
+        t_pump_on=args.t_pump_on,
+        t_control=args.t_control,
+        t_scenario=args.t_scenario,
+        t_end=args.t_end,
+    )
+    sup = SupervisorConfig() if args.slew is None else SupervisorConfig(slew_rpm_s=args.slew)
+    camp = run_campaign(
+        args.patients,
+        args.seed,
+        faults=args.faults,
+        scenarios=args.scenarios,
+        model=args.model,
+        protocol=protocol,
+        onset=args.onset,
+        supervisor=sup,
+        threads=args.threads,
+        out=args.out,
+        progress=not args.no_progress,
+        preset=args.preset,
+        spread=args.spread,
+    )
+    if args.json:
+        doc = camp.to_json()
+        print(json.dumps({k: doc[k] for k in ("summary", "passed", "failures", "seconds")}))
+    else:
+        print(camp.markdown())
+        print(f"results in {camp.out_dir}")
+    return 0 if all(camp.passed.values()) else EXIT_TARGET_MISSED

@@ -1,0 +1,332 @@
+"""The fault campaign and the supervisor/impairment configuration.
+
+The short campaign is the CI one: 4 patients x 6 scenarios x 13 faults = 312 faulted runs (plus 24
+constant-speed baselines and 4 tunings) of the shipped CNN in the loop on a shortened paper timeline
+(pump on at 15 s, controller from 35 s, scenario at 45 s, fault at 55 s, end at 75 s; the full
+campaign uses the paper's 25/50/70/120 s). It must show 0 speed-limit and 0 slew violations, fallback
+within one beat of every instantly detectable fault and within five beats of a stuck estimate, no
+fallback without a fault, and a mode log (time, cause) for every fallback.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from lvadcore import _core
+from lvadcore.cli import main
+from lvadcore.errors import InvalidValueError, UnknownNameError
+from lvadcore.faults import (
+    FAULTS,
+    NOISE_PRESETS,
+    Impairments,
+    SupervisorConfig,
+    mode_log,
+    reduce_fault_run,
+    run_campaign,
+    select_faults,
+)
+from lvadcore.protocol import Protocol
+
+CI_PATIENTS = 4
+CI_PROTOCOL = Protocol(kind="paper", t_pump_on=15.0, t_control=35.0, t_scenario=45.0, t_end=75.0)
+CI_ONSET = 55.0
+INSTANT = [f.name for f in FAULTS.values() if f.detect == "instant"]
+
+
+@pytest.fixture(scope="module")
+def campaign(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any], int]:
+    out = tmp_path_factory.mktemp("faults")
+    p = CI_PROTOCOL
+    code = main(
+        [
+            "faults",
+            "--patients",
+            str(CI_PATIENTS),
+            "--seed",
+            "1001",
+            "--out",
+            str(out),
+            "--threads",
+            "0",
+            "--no-progress",
+            "--onset",
+            str(CI_ONSET),
+            "--t-pump-on",
+            str(p.t_pump_on),
+            "--t-control",
+            str(p.t_control),
+            "--t-scenario",
+            str(p.t_scenario),
+            "--t-end",
+            str(p.t_end),
+        ]
+    )
+    doc = json.loads((out / "faults.json").read_text(encoding="utf-8"))
+    return out, doc, code
+
+
+def test_campaign_size_and_files(campaign: tuple[Path, dict[str, Any], int]) -> None:
+    out, doc, _ = campaign
+    n = CI_PATIENTS * 6 * len(FAULTS)
+    assert n >= 300
+    assert len(doc["runs"]) == n
+    assert len(doc["baselines"]) == CI_PATIENTS * 6
+    assert doc["failures"] == {}
+    assert all(r["status"] == "ok" and r["nan_free"] for r in doc["runs"])
+    runs = pd.read_csv(out / "runs.csv")
+    assert len(runs) == n
+    assert set(runs["fault"]) == set(FAULTS)
+    summary = pd.read_csv(out / "summary.csv", index_col="fault")
+    assert list(summary.index) == [*FAULTS, "all"]
+    assert (out / "report.md").read_text(encoding="utf-8").startswith("# Fault campaign")
+    assert not list(out.glob(".*tmp*"))  # atomic writes leave no temporary files
+
+
+def test_no_speed_limit_or_slew_violations(campaign: tuple[Path, dict[str, Any], int]) -> None:
+    _, doc, _ = campaign
+    for r in doc["runs"]:
+        assert r["speed_violations"] == 0, r
+        assert r["slew_violations"] == 0, r
+        assert _core.SPEED_MIN_RPM <= r["speed_min"] <= r["speed_max"] <= _core.SPEED_MAX_RPM
+        assert r["max_slew_rpm_s"] <= 100.0 + 1e-6
+    assert doc["summary"]["all"]["speed_violations"] == 0
+    assert doc["summary"]["all"]["slew_violations"] == 0
+    assert doc["passed"]["no_speed_limit_violations"] and doc["passed"]["no_slew_violations"]
+
+
+@pytest.mark.parametrize("fault", INSTANT)
+def test_instant_faults_fall_back_within_one_beat(
+    campaign: tuple[Path, dict[str, Any], int], fault: str
+) -> None:
+    _, doc, _ = campaign
+    runs = [r for r in doc["runs"] if r["fault"] == fault]
+    assert len(runs) == CI_PATIENTS * 6
+    for r in runs:
+        assert r["fallback_t"] is not None, r  # every run fell back
+        assert r["early_fallbacks"] == 0
+        assert r["latency_beats"] in (0, 1), (r["patient_id"], r["scenario"], r["latency_beats"])
+        assert 0.0 <= r["latency_s"] < 2.0
+        assert r["modes"][0]["mode"] == "fallback" and r["modes"][0]["cause"]
+    assert doc["summary"][fault]["within_bound"] is True
+
+
+def test_stuck_estimate_falls_back_within_five_beats(campaign: tuple[Path, dict[str, Any], int]) -> None:
+    _, doc, _ = campaign
+    runs = [r for r in doc["runs"] if r["fault"] == "estimate_stuck"]
+    lat = [r["latency_beats"] for r in runs]
+    assert all(x is not None and 0 < x <= 5 for x in lat), lat
+    assert all(r["fallback_cause"] == "estimate stuck" for r in runs)
+    assert doc["passed"]["fallback_within_bound"]
+
+
+def test_no_fallback_without_a_fault_and_every_change_logged(
+    campaign: tuple[Path, dict[str, Any], int],
+) -> None:
+    _, doc, _ = campaign
+    for r in doc["runs"]:
+        if r["fault"] == "none":
+            assert r["modes"] == [] and r["fallback_t"] is None, r
+        assert len(r["modes"]) == r["mode_changes"]
+        times = [m["t"] for m in r["modes"]]
+        assert times == sorted(times)
+        # Modes alternate, starting with a fallback; each has a cause.
+        assert [m["mode"] for m in r["modes"]] == ["fallback", "control"] * (len(times) // 2) + (
+            ["fallback"] if len(times) % 2 else []
+        )
+        assert all(m["cause"] for m in r["modes"])
+
+
+def test_hazards_are_compared_with_constant_speed(campaign: tuple[Path, dict[str, Any], int]) -> None:
+    _, doc, code = campaign
+    base = {(b["patient_id"], b["scenario"]): b for b in doc["baselines"]}
+    for r in doc["runs"]:
+        b = base[(r["patient_id"], r["scenario"])]
+        assert r["base_suction_s"] == pytest.approx(b["suction_s"])
+        assert r["base_congestion_s"] == pytest.approx(b["congestion_s"])
+        assert r["suction_s"] >= 0 and r["congestion_s"] >= 0
+    for name, s in doc["summary"].items():
+        if name == "all":
+            continue
+        no_worse = (
+            s["suction_s"] <= s["base_suction_s"] + 1e-9
+            and s["congestion_s"] <= s["base_congestion_s"] + 1e-9
+        )
+        assert s["no_worse"] is no_worse
+    assert code == (0 if all(doc["passed"].values()) else 3)
+
+
+# ----------------------------------------------------------------------------------- the metrics
+
+
+def _fake_result(speed: np.ndarray, modes: list[list[float]], fs: float = 200.0) -> dict[str, Any]:
+    n_ch = len(_core.channels())
+    channels = np.zeros((n_ch, len(speed)))
+    channels[[n for n, _ in _core.channels()].index("speed")] = speed
+    cols = [n for n, _ in _core.beat_columns()]
+    t_b = np.arange(0.0, len(speed) / fs, 0.8)
+    beats = np.zeros((len(t_b), len(cols)))
+    beats[:, cols.index("t_onset")] = t_b
+    beats[:, cols.index("duration")] = 0.8
+    beats[:, cols.index("preload")] = np.where(t_b > 40, -1.0, 25.0)
+    return {
+        "fs": fs,
+        "channels": channels,
+        "beats": beats,
+        "modes": np.array(modes, dtype=np.float64).reshape(-1, 3),
+        "target_preload": 5.0,
+        "estimates": np.empty((0, 4)),
+        "fault_seen_t": math.nan,
+    }
+
+
+def test_the_metrics_count_violations_latency_and_events() -> None:
+    p = Protocol(kind="paper", t_pump_on=10.0, t_control=20.0, t_scenario=25.0, t_end=50.0)
+    fs = 200.0
+    speed = np.full(int(50 * fs), 2500.0)
+    speed[: int(10 * fs)] = 0.0
+    ramp = 2500.0 + 0.5 * np.arange(len(speed) - int(30 * fs))  # exactly 100 rpm/s, then flat
+    speed[int(30 * fs) :] = np.minimum(ramp, 3400.0)
+    speed[int(32 * fs)] += 3.0  # one step up and one down above the limit
+    speed[-10:] = 4100.0
+    res = _fake_result(speed, [[30.5, 1, 1], [40.0, 0, 0]])
+    row = reduce_fault_run(res, p, onset=30.0, slew_rpm_s=100.0)
+    assert row["slew_violations"] == 3  # the spike up, down, and the jump to 4100
+    assert row["speed_violations"] == 10
+    assert row["latency_beats"] == 1  # the beat starting at 30.4 s
+    assert row["latency_periods"] == pytest.approx(0.5 / 0.8)
+    assert row["fallback_cause"] == "non-finite estimate"
+    assert row["fallback_after_onset_s"] == pytest.approx(9.5)
+    # Beats from t_control on: those after 40 s are suction (< 0), the others congestion (> 20).
+    assert row["suction_beats"] + row["congestion_beats"] == row["beats_on"]
+    assert row["suction_s"] == pytest.approx(0.8 * row["suction_beats"])
+    # The pump-off part before t_pump_on is not a speed-limit violation.
+    assert row["speed_min"] == pytest.approx(2500.0)
+
+
+def test_mode_log_names_every_cause() -> None:
+    codes = dict(_core.mode_causes())
+    assert codes[0] == "recovered" and len(codes) == 7
+    log = mode_log(np.array([[1.5, 1, c] for c in codes]))
+    assert [m["cause"] for m in log] == list(codes.values())
+    assert mode_log(np.empty((0, 3))) == []
+
+
+# ------------------------------------------------------------------------------- configuration
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"slew_rpm_s": 0.0}, "supervisor.slew_rpm_s"),
+        ({"slew_rpm_s": -5.0}, "supervisor.slew_rpm_s"),
+        ({"slew_rpm_s": math.nan}, "supervisor.slew_rpm_s"),
+        ({"slew_rpm_s": "100"}, "supervisor.slew_rpm_s"),
+        ({"valid_lo": 50.0}, "supervisor.valid_lo"),
+        ({"valid_hi": math.inf}, "supervisor.valid_hi"),
+        ({"stuck_beats": 1}, "supervisor.stuck_beats"),
+        ({"stuck_beats": 2.5}, "supervisor.stuck_beats"),
+        ({"stuck_beats": True}, "supervisor.stuck_beats"),
+        ({"max_missing_beats": 0.5}, "supervisor.max_missing_beats"),
+        ({"recover_beats": 0}, "supervisor.recover_beats"),
+        ({"flow_stuck_s": 0.0}, "supervisor.flow_stuck_s"),
+        ({"flow_stuck_s": 11.0}, "supervisor.flow_stuck_s"),
+        ({"enabled": "yes"}, "supervisor.enabled"),
+    ],
+)
+def test_supervisor_config_names_field_value_and_range(kwargs: dict[str, Any], field: str) -> None:
+    with pytest.raises(InvalidValueError) as e:
+        SupervisorConfig(**kwargs)
+    assert e.value.field == field
+    assert e.value.value and e.value.allowed
+    assert field in str(e.value) and e.value.allowed in str(e.value)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"noise_sd": -0.1}, "impairments.noise_sd"),
+        ({"noise_sd": 51.0}, "impairments.noise_sd"),
+        ({"noise_rel": 1.5}, "impairments.noise_rel"),
+        ({"bias": math.inf}, "impairments.bias"),
+        ({"bias": True}, "impairments.bias"),
+        ({"scale": 0.0}, "impairments.scale"),
+        ({"dropout_p": 1.5}, "impairments.dropout_p"),
+        ({"spike_p": -0.1}, "impairments.spike_p"),
+        ({"spike_amp": math.nan}, "impairments.spike_amp"),
+        ({"stuck_from": -1.0}, "impairments.stuck_from"),
+        ({"stuck_from": math.nan}, "impairments.stuck_from"),
+        ({"flow_fault_from": "soon"}, "impairments.flow_fault_from"),
+        ({"estimate_offset": 101.0}, "impairments.estimate_offset"),
+        ({"estimate_nan_from": -math.inf}, "impairments.estimate_nan_from"),
+        ({"seed": -1}, "impairments.seed"),
+        ({"seed": 1.5}, "impairments.seed"),
+    ],
+)
+def test_impairments_name_field_value_and_range(kwargs: dict[str, Any], field: str) -> None:
+    with pytest.raises(InvalidValueError) as e:
+        Impairments(**kwargs)
+    assert e.value.field == field
+    assert e.value.value and e.value.allowed
+    assert field in str(e.value)
+
+
+def test_defaults_come_from_rust_and_presets() -> None:
+    d = _core.safety_defaults()
+    assert SupervisorConfig().job() == d["supervisor"]
+    assert Impairments().job() == d["impairments"]
+    assert SupervisorConfig().slew_rpm_s == 100.0
+    assert dict(NOISE_PRESETS["paper"]) == {"noise_sd": 0.38}
+    hvad = Impairments.preset("hvad", onset=80.0, seed=3)
+    assert (hvad.noise_sd, hvad.noise_rel, hvad.flow_fault_from, hvad.seed) == (1.0, 0.2, 80.0, 3)
+    assert Impairments.preset("rmse").noise_sd == 1.6
+    with pytest.raises(UnknownNameError):
+        Impairments.preset("loud")
+    assert Impairments(stuck_from=math.inf).to_dict()["stuck_from"] is None
+
+
+def test_fault_selection() -> None:
+    assert [f.name for f in select_faults("all")] == list(FAULTS)
+    assert [f.name for f in select_faults("estimate_nan, none,estimate_nan")] == ["estimate_nan", "none"]
+    with pytest.raises(UnknownNameError) as e:
+        select_faults("estimate_nann")
+    assert "estimate_nan" in str(e.value)
+    with pytest.raises(InvalidValueError):
+        select_faults(" , ")
+    imp = FAULTS["estimate_stuck"].impairments(80.0, 7)
+    assert imp.estimate_stuck_from == 80.0 and imp.seed == 7 and imp.stuck_from == math.inf
+
+
+def test_core_refuses_unknown_or_bad_safety_keys() -> None:
+    with pytest.raises(UnknownNameError) as e:
+        _core.check_safety(None, {"nosie_sd": 0.1})
+    assert "noise_sd" in e.value.allowed
+    with pytest.raises(UnknownNameError):
+        _core.check_safety({"slew": 10.0}, None)
+    with pytest.raises(InvalidValueError) as e2:
+        _core.check_safety({"slew_rpm_s": -1.0}, None)
+    assert e2.value.field == "slew_rpm_s"
+
+
+def test_campaign_arguments_are_checked_before_any_run(tmp_path: Path) -> None:
+    with pytest.raises(InvalidValueError) as e:
+        run_campaign(1, onset=10.0, out=tmp_path, progress=False)
+    assert e.value.field == "onset"
+    with pytest.raises(InvalidValueError):
+        run_campaign(0, progress=False)
+    with pytest.raises(InvalidValueError):
+        run_campaign(1, threads=-1, progress=False)
+    with pytest.raises(InvalidValueError) as e:
+        run_campaign(1, seed=1, progress=False)  # the CNN's training cohort
+    assert e.value.field == "seed"
+    with pytest.raises(UnknownNameError):
+        run_campaign(1, faults="none,meltdown", progress=False)
+    assert list(tmp_path.iterdir()) == []
+    assert main(["faults", "--patients", "0", "--out", str(tmp_path), "--no-progress"]) == 2
+    assert main(["faults", "--faults", "bogus", "--out", str(tmp_path), "--no-progress"]) == 2
