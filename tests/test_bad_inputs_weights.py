@@ -10,6 +10,8 @@ import io
 import json
 import pickle
 import struct
+import subprocess
+import sys
 import tempfile
 import zipfile
 from collections.abc import Callable
@@ -564,6 +566,13 @@ def build(edit: Edit) -> bytes:
     return edit(header, body)
 
 
+def _huge_conv() -> Path:
+    """A conv1d whose kernel and padding claim 10^12 samples: Rust allocates from them (see below)."""
+    path = DIR / "huge-conv.safetensors"
+    path.write_bytes(build(arch(lambda a: a[0].update(kernel=10**12, pad_left=10**12))))
+    return path
+
+
 def _extra_tensor() -> Path:
     path = DIR / "extra.safetensors"
     path.write_bytes(build(lambda h, b: join({**h, "layers.9.weight": h["layers.1.bias"]}, b)))
@@ -592,6 +601,18 @@ def cases() -> list[Case]:
             lambda: export.load_estimator(pickled),
             FormatError,
             ["not a safetensors file"],
+        ),
+        (
+            "load_estimator: huge conv",
+            lambda: export.load_estimator(_huge_conv()),
+            FormatError,
+            ["huge-conv", "kernel = 1000000000000", "1..10^6"],
+        ),
+        (
+            "numpy: huge conv",
+            lambda: export.NumpyCnn.load(_huge_conv()),
+            FormatError,
+            ["huge-conv", "kernel = 1000000000000"],
         ),
         # The Rust loader ignores tensors the architecture does not use (their bytes are not hashed).
         (
@@ -643,3 +664,21 @@ def test_failed_model_write_keeps_the_old_file(monkeypatch: pytest.MonkeyPatch) 
     assert target.read_bytes() == before
     assert sorted(p.name for p in target.parent.iterdir()) == ["model.safetensors"]
     export.NumpyCnn.load(target)
+
+
+@pytest.mark.xfail(strict=True, reason="cnn.rs builds conv taps from the header before checking them")
+def test_rust_loader_survives_a_huge_conv_header() -> None:
+    """`_core.CnnModel` on a header claiming a 10^12-tap kernel: a typed error, not an abort.
+
+    Today the Rust loader allocates cin x kernel entries before checking the tensors and the process
+    aborts (out of memory); `export.load_rust` validates with the numpy loader first, so the Python
+    API is safe. This flips to XPASS (and fails, strict) once cnn.rs bounds the layer sizes first.
+    """
+    code = (
+        "import sys\nfrom lvadcore import _core, errors\n"
+        "try:\n    _core.CnnModel(sys.argv[1])\nexcept errors.FormatError:\n    sys.exit(0)\nsys.exit(3)\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code, str(_huge_conv())], capture_output=True, timeout=60, check=False
+    )
+    assert proc.returncode == 0, proc.stderr.decode(errors="replace")[-300:]

@@ -344,6 +344,8 @@ def _maxpool1d(z: NDArray[np.float64], k: int, stride: int) -> NDArray[np.float6
     return out
 
 
+#: The most values one layer's output may hold (the paper's network needs a few thousand).
+_MAX_ACTIVATIONS = 2**24
 _LAYER_INTS = {
     "conv1d": ("in", "out", "kernel", "stride", "pad_left", "pad_right"),
     "linear": ("in", "out"),
@@ -397,6 +399,10 @@ def _check_shapes(path: str | Path, arch: list[dict[str, Any]], tensors: dict[st
             raise _bad(path, f"architecture entry {k} has unknown type {kind!r}")
         if n < 1:
             raise _bad(path, f"the signal is empty after architecture entry {k}")
+        if channels * n > _MAX_ACTIVATIONS:
+            raise _bad(
+                path, f"architecture entry {k} makes {channels} x {n} values (allowed: <= {_MAX_ACTIVATIONS})"
+            )
     if flat != 1:
         raise _bad(path, f"the network ends with {flat} outputs, expected 1")
     extra = set(tensors) - {f"layers.{j}.{p}" for j in range(i) for p in ("weight", "bias")}
@@ -413,6 +419,9 @@ def load_rust(path: str | Path = DEFAULT_MODEL) -> Any:
     """The Rust `_core.CnnModel` of a CNN file; its errors name the file."""
     from lvadcore import _core
 
+    # The numpy checks first: they bound every layer and activation size against the file, which the
+    # Rust loader does only after allocating from the header's numbers (a crafted file could abort).
+    NumpyCnn.load(path)
     try:
         return _core.CnnModel(str(path))
     except LvadError as e:
