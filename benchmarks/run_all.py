@@ -192,7 +192,7 @@ def rows(res: dict[str, Any]) -> list[list[str]]:
     if proj:
         out.append(
             [
-                "projected `lvadcore reproduce --full` (sum of the stages below)",
+                "projected `lvadcore reproduce --full` (sum of the stages in the note)",
                 _fmt(proj["total"][0]),
                 _fmt(proj["total"][1]),
                 _fmt(proj["total"][2]),
@@ -227,20 +227,34 @@ def projection(cl: Any, co: Any, tr: Any) -> dict[str, tuple[float, float, float
         by["FFDL-MFAC, measured feedback"],
         by["constant speed"],
     ]
-    stages: dict[str, tuple[float, float, float]] = {}
-    stages["train_data"] = (
-        n_train / r2["median_runs_s"] / 60,
-        n_train / r2["max_runs_s"] / 60,
-        n_train / r2["min_runs_s"] / 60,
-    )
-    stages["cv"] = tuple(folds * iters * tr[k] / 60 for k in ("median_s", "min_s", "max_s"))  # type: ignore[assignment]
-    stages["model"] = tuple(iters * tr[k] / 60 for k in ("median_s", "min_s", "max_s"))  # type: ignore[assignment]
     tune = cl["meta"]["tune_ms"]
-    stages["evaluate"] = tuple(  # type: ignore[assignment]
-        (n_test * tune[t] + n_test * 6 * sum(v[k] for v in variants)) / 1e3 / speedup / 60
+    per_patient = [
+        n_test * tune[t] + n_test * 6 * sum(v[k] for v in variants)
         for t, k in (("median", "median_ms"), ("min", "min_ms"), ("max", "max_ms"))
+    ]
+    stages: dict[str, tuple[float, float, float]] = {
+        "train_data": (
+            n_train / r2["median_runs_s"] / 60,
+            n_train / r2["max_runs_s"] / 60,
+            n_train / r2["min_runs_s"] / 60,
+        ),
+        "cv": (
+            folds * iters * tr["median_s"] / 60,
+            folds * iters * tr["min_s"] / 60,
+            folds * iters * tr["max_s"] / 60,
+        ),
+        "model": (iters * tr["median_s"] / 60, iters * tr["min_s"] / 60, iters * tr["max_s"] / 60),
+        "evaluate": (
+            per_patient[0] / 1e3 / speedup / 60,
+            per_patient[1] / 1e3 / speedup / 60,
+            per_patient[2] / 1e3 / speedup / 60,
+        ),
+    }
+    stages["total"] = (
+        sum(s[0] for s in stages.values()),
+        sum(s[1] for s in stages.values()),
+        sum(s[2] for s in stages.values()),
     )
-    stages["total"] = tuple(sum(s[i] for s in stages.values()) for i in range(3))  # type: ignore[assignment]
     return stages
 
 
