@@ -635,7 +635,7 @@ PREDICT_CASES: list[Case] = [
         "numpy load missing",
         lambda: NumpyCnn.load("/nonexistent.safetensors"),
         FormatError,
-        ["CNN file", "/nonexistent.safetensors", "cannot read", "lvadcore-cnn-1"],
+        ["CNN model file", "/nonexistent.safetensors", "cannot read", "lvadcore-cnn-1"],
     ),
     ("numpy load directory", lambda: NumpyCnn.load("/"), FormatError, ["'/'", "cannot read"]),
 ]

@@ -140,7 +140,7 @@ CASES: list[CliCase] = [
     (
         "estimate model a pickle",
         [*EST, "--model", str(NOT_A_MODEL)],
-        ["model.safetensors", "not a safetensors file", "lvadcore-cnn-1"],
+        ["model.safetensors", "runs past the end", "lvadcore-cnn-1"],
     ),
     (
         "estimate numpy model a pickle",
@@ -174,7 +174,7 @@ CASES: list[CliCase] = [
     (
         "evaluate model a pickle",
         [*EVAL, "--model", str(NOT_A_MODEL)],
-        ["model.safetensors", "not a safetensors file", "lvadcore-cnn-1"],
+        ["model.safetensors", "runs past the end", "lvadcore-cnn-1"],
     ),
     (
         "evaluate scenarios unknown",

@@ -600,7 +600,7 @@ def cases() -> list[Case]:
             "load_estimator: a pickle",
             lambda: export.load_estimator(pickled),
             FormatError,
-            ["not a safetensors file"],
+            ["runs past the end"],
         ),
         (
             "load_estimator: huge conv",

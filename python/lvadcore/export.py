@@ -43,7 +43,7 @@ _NORM_KEYS = ("input_mean", "input_std", "output_mean", "output_std")
 
 def _bad(path: str | Path, why: str) -> FormatError:
     return FormatError(
-        f"invalid CNN file {str(path)!r}: {why} (allowed: a '{FORMAT}' safetensors file)",
+        f"invalid CNN model file {str(path)!r}: {why} (allowed: a '{FORMAT}' safetensors file)",
         field="model",
         value=str(path),
         allowed=f"{FORMAT} safetensors",
@@ -428,7 +428,7 @@ def load_rust(path: str | Path = DEFAULT_MODEL) -> Any:
         if str(path) in str(e):
             raise
         raise type(e)(
-            f"invalid CNN file {str(path)!r}: {e} (allowed: a '{FORMAT}' safetensors file)",
+            f"invalid CNN model file {str(path)!r}: {e} (allowed: a '{FORMAT}' safetensors file)",
             e.field,
             e.value or str(path),
             e.allowed,
