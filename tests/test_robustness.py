@@ -106,6 +106,23 @@ def test_chunking_does_not_change_the_draws(tiny: Path, monkeypatch: pytest.Monk
     np.testing.assert_allclose(chunked, whole, rtol=0, atol=1e-9)
 
 
+def test_moving_average_by_hand_and_noise_reduction() -> None:
+    x = np.array([[1.0, 2.0, 3.0, 4.0, 5.0]], np.float32)
+    # k = 3, edges replicated: [1,1,2] [1,2,3] [2,3,4] [3,4,5] [4,5,5]
+    np.testing.assert_allclose(rb.moving_average(x, 3), [[4 / 3, 2, 3, 4, 14 / 3]], rtol=1e-6)
+    np.testing.assert_array_equal(rb.moving_average(x, 1), x)
+    noise = np.random.default_rng(0).normal(0, 1, (20, 600)).astype(np.float32)
+    assert abs(float(rb.moving_average(noise, 9).std()) - 1 / 3) < 0.02  # white noise: SD / sqrt(k)
+
+
+@pytest.mark.parametrize("k", [0, -3, 601, 2.5, True, "3"])
+def test_bad_smoothing_is_refused(k: object, tiny: Path) -> None:
+    w = _windows(20)
+    with pytest.raises(InvalidValueError) as e:
+        rb.predict_impaired(rb.load_engine(tiny), w.x, rb.Impairment(), rb.level_rng(0, 0), k)  # type: ignore[arg-type]
+    assert e.value.field == "smooth" and e.value.value == repr(k)
+
+
 # ------------------------------------------------------------------ sweep
 
 
@@ -127,6 +144,8 @@ def test_sweep_is_finite_seeded_and_error_grows_with_noise(tiny: Path) -> None:
     assert again.rows == res.rows
     other = rb.sweep(engine, w, levels, seed=6)
     assert other.rows[0] == res.rows[0] and other.rows[-1]["rmse"] != res.rows[-1]["rmse"]
+    smoothed = rb.sweep(engine, w, levels, seed=5, smooth=9)
+    assert smoothed.meta["smooth"] == 9 and smoothed.rows[-1]["rmse"] != res.rows[-1]["rmse"]
 
 
 def test_bias_and_scale_move_the_estimate(tiny: Path) -> None:

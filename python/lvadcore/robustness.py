@@ -12,6 +12,9 @@ The noise of level `i` (0-based position in the list of levels) is drawn from
 `numpy.random.default_rng([seed, i])`, chunk after chunk of windows in their order, so one seed and
 one list give the same table on every run and every machine; levels do not share draws.
 
+Optionally the impaired windows are smoothed before the CNN by a centred moving average of `smooth`
+samples (edges replicated): a mitigation to compare against, not part of the shipped estimator.
+
 Each level is scored with `lvadcore.metrics.agreement` (R, RMSE, RPC, CV, bias) over all windows and
 per scenario. Inference is the Rust `_core.CnnModel` (numpy `NumpyCnn` when the extension lacks it).
 Numpy only, no torch; the plot needs matplotlib.
@@ -93,6 +96,28 @@ class Impairment:
         return np.ascontiguousarray(out, dtype=np.float32)
 
 
+def check_smooth(smooth: Any, length: int = 600) -> int:
+    if isinstance(smooth, bool) or not isinstance(smooth, int | np.integer) or not 1 <= smooth <= length:
+        raise InvalidValueError(
+            f"invalid value for 'smooth': {smooth!r} (allowed: an integer 1..{length}; 1 is off)",
+            field="smooth",
+            value=repr(smooth),
+            allowed=f"integer 1..{length}",
+        )
+    return int(smooth)
+
+
+def moving_average(x: NDArray[np.floating[Any]], k: int) -> NDArray[np.float32]:
+    """Centred moving average of `k` samples along each window, the edges replicated (k = 1: a copy)."""
+    a = np.asarray(x, dtype=np.float32)
+    if k <= 1:
+        return a.copy()
+    pad = np.pad(a.astype(np.float64), ((0, 0), (k // 2, k - 1 - k // 2)), mode="edge")
+    c = np.concatenate([np.zeros((len(a), 1)), np.cumsum(pad, axis=1)], axis=1)
+    out: NDArray[np.float32] = ((c[:, k:] - c[:, :-k]) / k).astype(np.float32)
+    return out
+
+
 def parse_levels(text: str | Sequence[float]) -> tuple[float, ...]:
     """Noise SDs from '0,0.1,0.38' (or a sequence): each finite and in [0, MAX_NOISE_SD], at least one."""
     items: Sequence[Any] = [t for t in text.split(",") if t.strip()] if isinstance(text, str) else text
@@ -122,9 +147,13 @@ def load_engine(model: str | Path) -> Any:
 
 
 def predict_impaired(
-    engine: Any, x: NDArray[np.floating[Any]], impairment: Impairment, rng: np.random.Generator
+    engine: Any,
+    x: NDArray[np.floating[Any]],
+    impairment: Impairment,
+    rng: np.random.Generator,
+    smooth: int = 1,
 ) -> NDArray[np.float64]:
-    """Estimates (mmHg) of the impaired windows, chunk by chunk (same draws as one big chunk)."""
+    """Estimates (mmHg) of the impaired (then smoothed) windows, chunk by chunk (same draws as one chunk)."""
     if x.ndim != 2:
         raise ShapeError(
             f"invalid shape for 'windows': {x.shape} (allowed: (n, length))",
@@ -132,10 +161,11 @@ def predict_impaired(
             value=str(x.shape),
             allowed="(n, length)",
         )
-    out = [
-        np.asarray(engine.predict(impairment.apply(x[s : s + CHUNK], rng)), dtype=np.float64)
-        for s in range(0, len(x), CHUNK)
-    ]
+    k = check_smooth(smooth, x.shape[1])
+    out = []
+    for s in range(0, len(x), CHUNK):
+        xi = impairment.apply(x[s : s + CHUNK], rng)
+        out.append(np.asarray(engine.predict(moving_average(xi, k) if k > 1 else xi), dtype=np.float64))
     return np.concatenate(out) if out else np.zeros(0)
 
 
@@ -183,6 +213,7 @@ def sweep(
     scale: float = 1.0,
     seed: int = 0,
     calibration: Calibration | None = None,
+    smooth: int = 1,
 ) -> SweepResult:
     """Score `engine` (anything with `.predict(windows) -> mmHg`) on `windows` at each noise SD.
 
@@ -209,7 +240,7 @@ def sweep(
     per: list[dict[str, dict[str, float]]] = []
     for i, sd in enumerate(levels):
         imp = Impairment(noise_sd=sd, bias=bias, scale=scale)
-        est = predict_impaired(engine, windows.x, imp, level_rng(seed, i))
+        est = predict_impaired(engine, windows.x, imp, level_rng(seed, i), smooth)
         m = agreement(est, windows.y)
         row = {"noise_sd": sd, "flow_bias": imp.bias, "flow_scale": imp.scale, **m}
         if calibration is not None:
@@ -229,6 +260,7 @@ def sweep(
         "noise_sd": list(levels),
         "flow_bias": float(bias),
         "flow_scale": float(scale),
+        "smooth": int(smooth),
         "windows": len(windows),
         "patients": int(np.unique(windows.patient_id).size),
         "runs": int(np.unique(windows.run_id).size),
@@ -275,11 +307,14 @@ def run_robustness(
     settings: WindowSettings | None = None,
     make_plot: bool = True,
     calibration: Calibration | None = None,
+    smooth: int = 1,
 ) -> SweepResult:
     """Sweep a weight file over a cohort's windows; write robustness.{csv,json,md} (and .png) to `out`."""
     windows = data if isinstance(data, Windows) else load_cohort(data, settings or WindowSettings())
     engine = load_engine(model)
-    res = sweep(engine, windows, noise, bias=bias, scale=scale, seed=seed, calibration=calibration)
+    res = sweep(
+        engine, windows, noise, bias=bias, scale=scale, seed=seed, calibration=calibration, smooth=smooth
+    )
     res.meta["model"] = str(model)
     res.meta["data"] = "<in memory>" if isinstance(data, Windows) else str(data)
     res.meta["engine"] = type(engine).__name__
@@ -300,8 +335,10 @@ __all__ = [
     "DEFAULT_NOISE",
     "Impairment",
     "SweepResult",
+    "check_smooth",
     "level_rng",
     "load_engine",
+    "moving_average",
     "parse_levels",
     "plot",
     "predict_impaired",

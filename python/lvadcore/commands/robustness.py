@@ -28,6 +28,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scale", type=float, default=1.0, help="flow scale factor (1)")
     parser.add_argument("--seed", type=int, default=0, help="noise seed (0)")
     parser.add_argument(
+        "--smooth",
+        type=int,
+        default=1,
+        metavar="K",
+        help="centred moving average of K samples on the impaired flow before the CNN (1: off)",
+    )
+    parser.add_argument(
         "--calibration",
         default=None,
         metavar="FILE.json",
@@ -59,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
         settings=WindowSettings(t_pump_on=args.t_pump_on),
         make_plot=not args.no_plot,
         calibration=cal,
+        smooth=args.smooth,
     )
     if args.json:
         print(json.dumps(res.to_dict()))
