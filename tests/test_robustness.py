@@ -192,6 +192,14 @@ def test_run_robustness_writes_table_and_plot(tiny: Path, tmp_path: Path) -> Non
     assert doc["rows"] == res.rows and doc["meta"]["seed"] == 0
     assert (tmp_path / "r" / "robustness.md").read_text().count("\n") == 4
     assert (tmp_path / "r" / "robustness.png").stat().st_size > 1000
+    back = rb.load_result(tmp_path / "r" / "robustness.json")
+    assert back.rows == res.rows and back.meta == res.meta
+    both = rb.plot({"a": res, "b": back}, tmp_path / "both.png")
+    assert both.stat().st_size > 1000
+    (tmp_path / "bad.json").write_text("{}")
+    with pytest.raises(FormatError) as e:
+        rb.load_result(tmp_path / "bad.json")
+    assert e.value.field == "path"
 
 
 # ------------------------------------------------------------------ the commands on a cohort directory

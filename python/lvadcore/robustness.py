@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from lvadcore.errors import InvalidValueError, ShapeError
+from lvadcore.errors import FormatError, InvalidValueError, ShapeError
 from lvadcore.metrics import agreement
 from lvadcore.windows import Windows, WindowSettings, load_cohort
 
@@ -269,30 +269,52 @@ def sweep(
     return SweepResult(rows, per, meta)
 
 
-def plot(result: SweepResult, path: str | Path, title: str = "") -> Path:
-    """RMSE (and |bias|) of the estimate against the flow-noise SD."""
+def plot(result: SweepResult | Mapping[str, SweepResult], path: str | Path, title: str = "") -> Path:
+    """RMSE of the estimate against the flow-noise SD; one result also draws |bias|, a mapping
+    `{label: result}` draws one RMSE curve per entry (e.g. with and without augmentation)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    sd = [r["noise_sd"] for r in result.rows]
+    curves = dict(result) if isinstance(result, Mapping) else {"RMSE": result}
     fig, ax = plt.subplots(figsize=(5.5, 4))
-    ax.plot(sd, [r["rmse"] for r in result.rows], "o-", label="RMSE")
-    ax.plot(sd, [abs(r["bias"]) for r in result.rows], "s--", label="|bias|")
+    sd_all: list[float] = []
+    for label, res in curves.items():
+        sd = [r["noise_sd"] for r in res.rows]
+        sd_all += sd
+        ax.plot(sd, [r["rmse"] for r in res.rows], "o-", label=label if len(curves) > 1 else "RMSE")
+    if len(curves) == 1:
+        res = next(iter(curves.values()))
+        ax.plot([r["noise_sd"] for r in res.rows], [abs(r["bias"]) for r in res.rows], "s--", label="|bias|")
     ax.set_xlabel("white noise SD on pump flow (L/min)")
-    ax.set_ylabel("preload error (mmHg)")
+    ax.set_ylabel("preload RMSE (mmHg)" if len(curves) > 1 else "preload error (mmHg)")
+    ax.set_ylim(bottom=0)
     for x_ref, name in ((0.38, "paper 0.38"), (1.0, "1 L/min"), (1.6, "1.6 L/min")):
-        if min(sd) <= x_ref <= max(sd):
+        if sd_all and min(sd_all) <= x_ref <= max(sd_all):
             ax.axvline(x_ref, color="0.7", linewidth=0.8, zorder=0)
             ax.text(x_ref, ax.get_ylim()[1], name, rotation=90, va="top", ha="right", fontsize=7)
-    ax.legend()
+    ax.legend(fontsize=8)
     ax.set_title(title or "CNN preload error vs flow noise", fontsize=10)
     fig.tight_layout()
     p = Path(path)
     fig.savefig(p, dpi=120)
     plt.close(fig)
     return p
+
+
+def load_result(path: str | Path) -> SweepResult:
+    """A `SweepResult` back from the robustness.json that `run_robustness` writes."""
+    try:
+        doc = json.loads(Path(path).read_text())
+        return SweepResult(doc["rows"], doc["per_scenario"], doc["meta"])
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise FormatError(
+            f"cannot read robustness result {str(path)!r}: {e} (allowed: a robustness.json file)",
+            field="path",
+            value=str(path),
+            allowed="robustness.json",
+        ) from None
 
 
 def run_robustness(
@@ -338,6 +360,7 @@ __all__ = [
     "check_smooth",
     "level_rng",
     "load_engine",
+    "load_result",
     "moving_average",
     "parse_levels",
     "plot",
