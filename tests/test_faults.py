@@ -27,6 +27,7 @@ from lvadcore.faults import (
     NOISE_PRESETS,
     Impairments,
     SupervisorConfig,
+    controller_job,
     mode_log,
     reduce_fault_run,
     run_campaign,
@@ -159,6 +160,13 @@ def test_hazards_are_compared_with_constant_speed(campaign: tuple[Path, dict[str
             and s["congestion_s"] <= s["base_congestion_s"] + 1e-9
         )
         assert s["no_worse"] is no_worse
+        mine = [r for r in doc["runs"] if r["fault"] == name]
+        inside = [r for r in mine if 0.0 <= r["target_preload"] <= 20.0]
+        assert s["runs_target_inside"] == len(inside)
+        assert s["inside_suction_s"] == pytest.approx(sum(r["suction_s"] for r in inside))
+        assert s["inside_base_congestion_s"] == pytest.approx(sum(r["base_congestion_s"] for r in inside))
+        clean = [r for r in doc["runs"] if r["fault"] == "none"]
+        assert s["no_fault_suction_s"] == pytest.approx(sum(r["suction_s"] for r in clean))
     assert code == (0 if all(doc["passed"].values()) else 3)
 
 
@@ -330,3 +338,26 @@ def test_campaign_arguments_are_checked_before_any_run(tmp_path: Path) -> None:
     assert list(tmp_path.iterdir()) == []
     assert main(["faults", "--patients", "0", "--out", str(tmp_path), "--no-progress"]) == 2
     assert main(["faults", "--faults", "bogus", "--out", str(tmp_path), "--no-progress"]) == 2
+
+
+def test_controller_job_carries_supervisor_and_impairments() -> None:
+    from lvadcore.control import ControllerConfig
+    from lvadcore.patient import Patient
+
+    p = Protocol(kind="paper", t_pump_on=10.0, t_control=25.0, t_scenario=30.0, t_end=45.0)
+    params = [float(v) for v in Patient().values]
+    tuned = _core.run_job(p.tune_job(params))["speed"]
+    job = p.protocol_job(params, tuned, [], [])
+    ctl = controller_job(
+        ControllerConfig(), SupervisorConfig(recover_beats=3), Impairments(estimate_nan_from=35.0)
+    )
+    assert ctl["supervisor"]["recover_beats"] == 3 and ctl["impairments"]["estimate_nan_from"] == 35.0
+    res = _core.run_job(job | {"kind": "closed_loop", "controller": ctl})
+    log = mode_log(res["modes"])
+    assert log and log[0]["mode"] == "fallback" and log[0]["cause"] == "non-finite estimate"
+    assert 35.0 <= log[0]["t"] <= 37.0
+    assert res["fault_seen_t"] >= 35.0
+    speed = np.asarray(res["channels"][[n for n, _ in _core.channels()].index("speed")])
+    assert speed[-1] == pytest.approx(tuned)  # back at the tuned constant speed
+    clean = _core.run_job(job | {"kind": "closed_loop", "controller": controller_job(ControllerConfig())})
+    assert mode_log(clean["modes"]) == [] and math.isnan(clean["fault_seen_t"])

@@ -65,6 +65,7 @@ from lvadcore.errors import InvalidValueError
 if TYPE_CHECKING:
     import pandas as pd
 
+    from lvadcore.control import ControllerConfig
     from lvadcore.protocol import Protocol
 
 SUCTION_MMHG = 0.0
@@ -345,6 +346,19 @@ def select_faults(names: str | Sequence[str]) -> list[Fault]:
     return out
 
 
+def controller_job(
+    controller: ControllerConfig,
+    supervisor: SupervisorConfig | None = None,
+    impairments: Impairments | None = None,
+) -> dict[str, Any]:
+    """The `controller` dict of a `_core` closed_loop job with this supervisor (default: the default
+    one) and these impairments (default: none)."""
+    return controller.job() | {
+        "supervisor": (supervisor or SupervisorConfig()).job(),
+        "impairments": (impairments or Impairments()).job(),
+    }
+
+
 @cache
 def _cause_names() -> dict[int, str]:
     return dict(_core.mode_causes())
@@ -506,6 +520,7 @@ class Campaign:
             "no_slew_violations": int(s["slew_violations"]) == 0,
             "fallback_within_bound": bool(s["within_bound"]),
             "no_worse_than_constant_speed": bool(s["no_worse"]),
+            "no_worse_than_constant_speed_target_inside": bool(s["no_worse_target_inside"]),
             "no_failed_runs": int(s["failed"]) == 0 and int(s["failed_baselines"]) == 0,
         }
 
@@ -644,10 +659,7 @@ def run_campaign(
                 jobs.append(base | {"kind": "closed_loop", "controller": constant})
                 for j, f in enumerate(fault_list):
                     run_seed = (int(seed) * 1_000_003 + (p * len(scs) + k) * len(FAULTS) + j) % 2**63
-                    ctl = cnn.job() | {
-                        "supervisor": sup.job(),
-                        "impairments": f.impairments(t_on, run_seed).job(),
-                    }
+                    ctl = controller_job(cnn, sup, f.impairments(t_on, run_seed))
                     plan.append((p, sc.name, f.name))
                     jobs.append(base | {"kind": "closed_loop", "controller": ctl})
         for i, res, err in stream(jobs, threads, bar):
@@ -725,6 +737,8 @@ def summarise(
         base_rows, columns=None if base_rows else ["patient_id", "scenario", "fault", "status", "error"]
     )
 
+    none_ok = df[(df["fault"] == "none") & (df["status"] == "ok")] if len(df) else df
+
     def one(sel: pd.DataFrame, fault: Fault | None) -> dict[str, Any]:
         ok = sel[sel["status"] == "ok"] if len(sel) else sel
         compared = ok.dropna(subset=[f"base_{c}" for c in _BASE_COLS]) if len(ok) else ok
@@ -739,6 +753,25 @@ def summarise(
             within = bool(len(found) == len(ok) and (found <= bound).all())
         total = {c: float(compared[c].sum()) if len(compared) else 0.0 for c in _BASE_COLS}
         base = {c: float(compared[f"base_{c}"].sum()) if len(compared) else 0.0 for c in _BASE_COLS}
+        # Runs whose target preload itself lies between the thresholds (a controller holding a target
+        # outside them is in suction or congestion by design), as `lvadcore evaluate` reports them.
+        inside = (
+            compared[
+                (compared["target_preload"] >= SUCTION_MMHG) & (compared["target_preload"] <= CONGESTION_MMHG)
+            ]
+            if len(compared)
+            else compared
+        )
+        t_in = {c: float(inside[c].sum()) if len(inside) else 0.0 for c in ("suction_s", "congestion_s")}
+        b_in = {
+            c: float(inside[f"base_{c}"].sum()) if len(inside) else 0.0 for c in ("suction_s", "congestion_s")
+        }
+        # The same patients and scenarios without a fault: what the fault itself adds.
+        keys = set(zip(compared["patient_id"], compared["scenario"], strict=True)) if len(compared) else set()
+        mask = np.array(
+            [k in keys for k in zip(none_ok["patient_id"], none_ok["scenario"], strict=True)], dtype=bool
+        )
+        clean = none_ok[mask] if len(none_ok) else none_ok
         return {
             "detect": fault.detect if fault is not None else "",
             "bound_beats": bound,
@@ -765,6 +798,21 @@ def summarise(
                 total["suction_s"] <= base["suction_s"] + 1e-9
                 and total["congestion_s"] <= base["congestion_s"] + 1e-9
             ),
+            "runs_target_inside": len(inside),
+            "inside_suction_s": t_in["suction_s"],
+            "inside_base_suction_s": b_in["suction_s"],
+            "inside_congestion_s": t_in["congestion_s"],
+            "inside_base_congestion_s": b_in["congestion_s"],
+            "no_worse_target_inside": bool(
+                t_in["suction_s"] <= b_in["suction_s"] + 1e-9
+                and t_in["congestion_s"] <= b_in["congestion_s"] + 1e-9
+            ),
+            "no_fault_suction_s": float(clean["suction_s"].sum())
+            if len(clean) == len(compared)
+            else math.nan,
+            "no_fault_congestion_s": float(clean["congestion_s"].sum())
+            if len(clean) == len(compared)
+            else math.nan,
         }
 
     table: dict[str, dict[str, Any]] = {}
@@ -774,6 +822,8 @@ def summarise(
     checked = [table[f.name]["within_bound"] for f in faults if f.bound_beats is not None]
     allrow["within_bound"] = all(bool(w) for w in checked)
     allrow["no_worse"] = all(bool(table[f.name]["no_worse"]) for f in faults)
+    allrow["no_worse_target_inside"] = all(bool(table[f.name]["no_worse_target_inside"]) for f in faults)
+    allrow["no_fault_suction_s"] = allrow["no_fault_congestion_s"] = math.nan
     allrow["failed_baselines"] = int((base_df["status"] != "ok").sum())
     table["all"] = allrow
     summary = pd.DataFrame.from_dict(table, orient="index")
@@ -807,8 +857,9 @@ def _markdown(c: Campaign) -> str:
         "",
         "Suction / congestion: time (s) in beats with preload < 0 / > 20 mmHg at or after "
         f"t_control = {cfg['protocol']['t_control']:g} s, summed over the runs; `const` = the constant-speed "
-        "baseline of the same patients and scenarios. Latency: beats from the onset to the fallback "
-        "(median / max over the runs that fell back).",
+        "baseline of the same patients and scenarios. Latency: heart beats that began between the onset "
+        "(dropout: the first lost sample) and the fallback, 0 = within the beat the fault hit (median / max "
+        "over the runs that fell back).",
         "",
         "| fault | runs | speed viol. | slew viol. | fell back | latency med / max (beats) | bound | "
         "suction s (const) | congestion s (const) | runs worse (suc/con) | no worse |",
@@ -828,6 +879,24 @@ def _markdown(c: Campaign) -> str:
             f"{bound_s} | {_fmt(r['suction_s'], 1)} ({_fmt(r['base_suction_s'], 1)}) | "
             f"{_fmt(r['congestion_s'], 1)} ({_fmt(r['base_congestion_s'], 1)}) | "
             f"{r['runs_worse_suction']}/{r['runs_worse_congestion']} | {_fmt(r['no_worse'])} |"
+        )
+    lines += [
+        "",
+        "The same figures over the runs whose target preload lies in 0-20 mmHg (a controller holding a "
+        "target outside the thresholds is in suction or congestion by design), and the fault-free "
+        "controller's totals over the same runs as the faulted ones (`none`):",
+        "",
+        "| fault | runs target inside | suction s (const) | congestion s (const) | no worse | "
+        "all runs: suction s (none) | congestion s (none) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, r in c.summary.iterrows():
+        lines.append(
+            f"| {name} | {r['runs_target_inside']} | {_fmt(r['inside_suction_s'], 1)} "
+            f"({_fmt(r['inside_base_suction_s'], 1)}) | {_fmt(r['inside_congestion_s'], 1)} "
+            f"({_fmt(r['inside_base_congestion_s'], 1)}) | {_fmt(r['no_worse_target_inside'])} | "
+            f"{_fmt(r['suction_s'], 1)} ({_fmt(r['no_fault_suction_s'], 1)}) | "
+            f"{_fmt(r['congestion_s'], 1)} ({_fmt(r['no_fault_congestion_s'], 1)}) |"
         )
     lines += ["", "Targets: " + ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in c.passed.items()), ""]
     if c.failures:
@@ -865,6 +934,7 @@ __all__ = [
     "Fault",
     "Impairments",
     "SupervisorConfig",
+    "controller_job",
     "mode_log",
     "reduce_fault_run",
     "run_campaign",
