@@ -123,14 +123,17 @@ fn wall_x(e: f64, e_es: f64, vd: f64, p0: f64, lambda: f64, v: f64, x: f64) -> (
     (p, dp)
 }
 
-/// Chamber wall pressure.
+/// floor(x) for 0 <= x < 2^53, by truncation.
 #[inline]
-fn wall(e: f64, e_es: f64, vd: f64, p0: f64, lambda: f64, v0: f64, v: f64) -> f64 {
-    wall_x(e, e_es, vd, p0, lambda, v, (lambda * (v - v0)).exp()).0
+#[must_use]
+#[allow(clippy::cast_possible_truncation, clippy::cast_precision_loss)]
+pub fn trunc_nonneg(x: f64) -> f64 {
+    debug_assert!(x >= 0.0);
+    (x as i64) as f64
 }
 
-/// exp(z) for the small updates of the septum Newton iteration: a degree-7 Taylor polynomial when
-/// |z| < 0.05 (relative error < 3e-16), the library exp otherwise.
+/// exp(z) for small |z|: a degree-7 Taylor polynomial when |z| < 0.05 (relative error < 1e-15),
+/// the library exp otherwise.
 #[inline]
 fn exp_small(z: f64) -> f64 {
     if z.abs() < 0.05 {
@@ -144,12 +147,54 @@ fn exp_small(z: f64) -> f64 {
     }
 }
 
-/// The model: parameters are passed per call; the only state kept is the septum warm start.
+/// The last argument and value of one of the model's exponentials. Between consecutive right-hand
+/// side calls the arguments move little (a fraction of a mL times lambda), so
+/// `exp(z) = exp(z_last) * exp(z - z_last)` with the short polynomial of `exp_small` replaces the
+/// library exp. The products carry rounding from call to call; `Cvs` recomputes every cached value
+/// exactly every `EXP_REFRESH` calls, which bounds the accumulated relative error near 1e-13.
+#[derive(Debug, Clone, Copy)]
+struct ExpCache {
+    z: f64,
+    value: f64,
+}
+
+impl ExpCache {
+    const EMPTY: ExpCache = ExpCache {
+        z: f64::NAN,
+        value: f64::NAN,
+    };
+
+    #[inline]
+    fn exp(&mut self, z: f64) -> f64 {
+        let d = z - self.z;
+        // NaN (empty cache) fails the comparison and takes the library exp.
+        let value = if d.abs() < 0.05 {
+            self.value * exp_small(d)
+        } else {
+            z.exp()
+        };
+        *self = ExpCache { z, value };
+        value
+    }
+}
+
+/// Right-hand side calls between exact recomputations of the cached exponentials.
+const EXP_REFRESH: u32 = 1024;
+
+/// The model: parameters are passed per call; the only state kept is the septum warm start and the
+/// cached exponentials (both only speed up the solve: the results agree with a cold start to
+/// round-off and the Newton tolerance).
 #[derive(Debug, Clone, Copy)]
 pub struct Cvs {
     v_spt: f64,
     /// Newton iterations of the most recent septum solve (diagnostics).
     pub last_newton_iters: u32,
+    /// exp(lambda (V - V0)) of the septum, LV and RV free walls, pericardium, LA and RA.
+    cache: [ExpCache; 6],
+    calls: u32,
+    /// Sensitivities of the last septum solution, for the next warm start: V_lv, V_rv and e_v of
+    /// that solve and dV_spt/dV_lv, -dV_spt/dV_rv, -dV_spt/de_v there (NaN: none yet).
+    sens: [f64; 6],
 }
 
 impl Default for Cvs {
@@ -157,26 +202,45 @@ impl Default for Cvs {
         Cvs {
             v_spt: 5.0,
             last_newton_iters: 0,
+            cache: [ExpCache::EMPTY; 6],
+            calls: 0,
+            sens: [f64::NAN; 6],
         }
     }
 }
 
-/// Newton stops when the step is below this (mL); the remaining error is second order in it.
-const SEPTUM_TOL: f64 = 1e-7;
+/// Newton stops when the step is below this (mL). The step is still applied, and Newton's error
+/// after it is second order in it: about |lambda| step^2 < 1e-9 mL for the walls' lambda <= 0.1/mL.
+const SEPTUM_TOL: f64 = 1e-4;
 const SEPTUM_MAX_ITERS: u32 = 50;
 const SEPTUM_MAX_STEP: f64 = 20.0;
+const C_SPT: usize = 0;
+const C_LVF: usize = 1;
+const C_RVF: usize = 2;
+const C_PCD: usize = 3;
+const C_LA: usize = 4;
+const C_RA: usize = 5;
 
 impl Cvs {
     /// Solve the septum balance for V_spt by safeguarded Newton, warm-started. Returns
     /// (V_spt, P_lvf, P_rvf). The residual is strictly increasing, so the root is unique.
-    /// The three exponentials are evaluated once and then updated multiplicatively by each Newton
-    /// step (exp(a + d) = exp(a) exp(d)), so an iteration costs no library exp.
+    /// The three exponentials come from the cache and are then updated multiplicatively by each
+    /// Newton step (exp(a + d) = exp(a) exp(d)), so an iteration costs no library exp.
     #[inline]
     fn septum(&mut self, p: &Params, e_v: f64, v_lv: f64, v_rv: f64) -> (f64, f64, f64) {
-        let mut vs = self.v_spt;
-        let mut xs = (p.lambda_spt * (vs - p.v0_spt)).exp();
-        let mut xl = (p.lambda_lvf * (v_lv - vs - p.v0_lvf)).exp();
-        let mut xr = (p.lambda_rvf * (v_rv + vs - p.v0_rvf)).exp();
+        // Warm start: the last solution moved along its tangent (implicit function theorem on the
+        // balance g(V_spt; V_lv, V_rv, e_v) = 0), so Newton usually needs a single correction.
+        let [vl0, vr0, e0, a_l, a_r, a_e] = self.sens;
+        let predicted = a_l * (v_lv - vl0) - a_r * (v_rv - vr0) - a_e * (e_v - e0);
+        let mut vs = self.v_spt
+            + if predicted.is_finite() {
+                predicted.clamp(-SEPTUM_MAX_STEP, SEPTUM_MAX_STEP)
+            } else {
+                0.0
+            };
+        let mut xs = self.cache[C_SPT].exp(p.lambda_spt * (vs - p.v0_spt));
+        let mut xl = self.cache[C_LVF].exp(p.lambda_lvf * (v_lv - vs - p.v0_lvf));
+        let mut xr = self.cache[C_RVF].exp(p.lambda_rvf * (v_rv + vs - p.v0_rvf));
         let mut iters = 0;
         loop {
             let (ps, dps) = wall_x(e_v, p.e_es_spt, p.vd_spt, p.p0_spt, p.lambda_spt, vs, xs);
@@ -208,7 +272,25 @@ impl Cvs {
             if step.abs() < SEPTUM_TOL || iters >= SEPTUM_MAX_ITERS {
                 self.v_spt = vs - step;
                 self.last_newton_iters = iters;
-                // First-order correction for the final (tiny) step keeps the pressures consistent.
+                // dg/de_v at the solution: each wall's active minus passive pressure.
+                let ge = (p.e_es_spt * (vs - p.vd_spt) - p.p0_spt * (xs - 1.0))
+                    - (p.e_es_lvf * (v_lv - vs - p.vd_lvf) - p.p0_lvf * (xl - 1.0))
+                    + (p.e_es_rvf * (v_rv + vs - p.vd_rvf) - p.p0_rvf * (xr - 1.0));
+                self.sens = [v_lv, v_rv, e_v, dpl / dg, dpr / dg, ge / dg];
+                // The cache keeps the exponentials at vs, where they are exact to round-off.
+                self.cache[C_SPT] = ExpCache {
+                    z: p.lambda_spt * (vs - p.v0_spt),
+                    value: xs,
+                };
+                self.cache[C_LVF] = ExpCache {
+                    z: p.lambda_lvf * (v_lv - vs - p.v0_lvf),
+                    value: xl,
+                };
+                self.cache[C_RVF] = ExpCache {
+                    z: p.lambda_rvf * (v_rv + vs - p.v0_rvf),
+                    value: xr,
+                };
+                // First-order correction for the final (small) step keeps the pressures consistent.
                 return (vs - step, pl + dpl * step, pr - dpr * step);
             }
             vs -= step;
@@ -232,32 +314,27 @@ impl Cvs {
         };
         let t_c = p.t_c;
         let phi = x[PHASE];
-        let tau = (phi - phi.floor()) * t_c;
+        // The phase is >= 0, so truncation is floor (and cheaper than `f64::floor` on baseline x86-64).
+        let tau = (phi - trunc_nonneg(phi)) * t_c;
         let (e_v, e_a) = activation(p, tau, t_c);
 
+        self.calls += 1;
+        if self.calls >= EXP_REFRESH {
+            self.calls = 0;
+            self.cache = [ExpCache::EMPTY; 6];
+        }
         let (v_lv, v_rv) = (x[V_LV], x[V_RV]);
         let (v_spt, p_lvf, p_rvf) = self.septum(p, e_v, v_lv, v_rv);
-        let p_peri = p.p0_pcd * ((p.lambda_pcd * (v_lv + v_rv - p.v0_pcd)).exp() - 1.0) + p.p_thor;
+        let x_pcd = self.cache[C_PCD].exp(p.lambda_pcd * (v_lv + v_rv - p.v0_pcd));
+        let p_peri = p.p0_pcd * (x_pcd - 1.0) + p.p_thor;
+        let x_la = self.cache[C_LA].exp(p.lambda_la * (x[V_LA] - p.v0_la));
+        let x_ra = self.cache[C_RA].exp(p.lambda_ra * (x[V_RA] - p.v0_ra));
         let p_lv = p_lvf + p_peri;
         let p_rv = p_rvf + p_peri;
-        let p_la = wall(
-            e_a,
-            p.e_es_la,
-            p.vd_la,
-            p.p0_la,
-            p.lambda_la,
-            p.v0_la,
-            x[V_LA],
-        ) + p.p_thor;
-        let p_ra = wall(
-            e_a,
-            p.e_es_ra,
-            p.vd_ra,
-            p.p0_ra,
-            p.lambda_ra,
-            p.v0_ra,
-            x[V_RA],
-        ) + p.p_thor;
+        let p_la =
+            wall_x(e_a, p.e_es_la, p.vd_la, p.p0_la, p.lambda_la, x[V_LA], x_la).0 + p.p_thor;
+        let p_ra =
+            wall_x(e_a, p.e_es_ra, p.vd_ra, p.p0_ra, p.lambda_ra, x[V_RA], x_ra).0 + p.p_thor;
         let p_ao = p.e_ao * (x[V_AO] - p.vu_ao);
         let p_sa = p.e_sa * (x[V_SA] - p.vu_sa);
         let p_sv = p.e_sv * (x[V_SV] - p.vu_sv);

@@ -352,8 +352,10 @@ pub fn simulate_from(
                         tracker.onset(t, d.p_lv, x[ix::V_LV]);
                     }
                 }
-                Some((tp, php, plvp, vlvp)) if x[ix::PHASE].floor() > php.floor() => {
-                    let n = x[ix::PHASE].floor();
+                Some((tp, php, plvp, vlvp))
+                    if cvs::trunc_nonneg(x[ix::PHASE]) > cvs::trunc_nonneg(php) =>
+                {
+                    let n = cvs::trunc_nonneg(x[ix::PHASE]);
                     let th = ((n - php) / (x[ix::PHASE] - php)).clamp(0.0, 1.0);
                     let t_on = tp + th * (t - tp);
                     let p_on = plvp + th * (d.p_lv - plvp);

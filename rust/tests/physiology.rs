@@ -248,3 +248,49 @@ fn bad_params_are_typed_errors() {
     )
     .is_err());
 }
+
+#[test]
+fn warm_started_cached_rhs_matches_a_cold_start() {
+    // The right-hand side keeps a septum warm start and cached exponentials between calls; along a
+    // trajectory through suction-free pumping, pump-off filling and a parameter jump, every call must
+    // agree with a fresh model (cold Newton start, library exp) to the Newton tolerance.
+    use lvadcore::cvs::{initial_state, Cvs, Inputs, N_STATE};
+    use lvadcore::integrator::Scheme;
+    for preset in PRESETS {
+        let mut p = preset.params();
+        let mut x = initial_state(&p).unwrap();
+        let mut warm = Cvs::default();
+        let h = 1e-3;
+        let mut worst: f64 = 0.0;
+        for i in 0..20_000 {
+            if i == 12_000 {
+                p.lambda_lvf *= 1.15; // a scheduled change: the cached arguments jump
+                p.e_es_lvf *= 0.8;
+            }
+            let u = Inputs::pump(if i < 5_000 { 0.0 } else { 2800.0 });
+            let mut dx_warm = [0.0; N_STATE];
+            let mut dx_cold = [0.0; N_STATE];
+            let dw = warm.rhs(&p, &x, &u, &mut dx_warm);
+            let dc = Cvs::default().rhs(&p, &x, &u, &mut dx_cold);
+            for k in 0..N_STATE {
+                let scale = 1.0 + dx_cold[k].abs();
+                worst = worst.max((dx_warm[k] - dx_cold[k]).abs() / scale);
+            }
+            worst = worst
+                .max((dw.p_lv - dc.p_lv).abs())
+                .max((dw.v_spt - dc.v_spt).abs());
+            let mut f = |_t: f64, s: &[f64; N_STATE], d: &mut [f64; N_STATE]| {
+                warm.rhs(&p, s, &u, d);
+            };
+            Scheme::Rk4.step(&mut f, i as f64 * h, &mut x, h);
+            if !u.pump_on {
+                x[lvadcore::cvs::ix::Q_P] = 0.0;
+            }
+        }
+        assert!(
+            worst < 1e-6,
+            "{}: worst relative difference {worst:e}",
+            preset.name()
+        );
+    }
+}
