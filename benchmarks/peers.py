@@ -15,8 +15,9 @@ Two models, both from the `default` preset's parameters (`--preset`):
 
 Errors over the last 10 s (10 beats): |MAP - ref|, max |LVEDP - ref| per beat, RMS of the aortic and
 mitral valve flow differences, max |P_lv - ref|. Times: median, min and max of `--repeats` runs of
-the whole 120 s (setup + integration + reading the channels back). A ratio is "peer time / lvadcore
-time" against the fastest lvadcore run whose every error is at most the peer's.
+the whole 120 s (setup + integration + reading the channels back); after each peer's first run the
+repeats go round-robin over all peers, so a change in machine load affects them alike. A ratio is
+"peer time / lvadcore time" against the fastest lvadcore run whose every error is at most the peer's.
 
     python benchmarks/peers.py [--duration 120] [--repeats 5] [--quick] [--json FILE] [--markdown]
 """
@@ -65,14 +66,6 @@ def our_label(dt: float, h: float) -> str:
     return f"lvadcore RK4 dt {dt * 1e3:g} ms" + (f" (h {h * 1e3:g} ms)" if abs(h - dt) > 1e-12 else "")
 
 
-def timed(fn: Callable[[], dict[str, Any]], repeats: int) -> tuple[dict[str, Any], list[float]]:
-    out = fn()
-    times = [out["wall_s"]]
-    for _ in range(repeats - 1):
-        times.append(fn()["wall_s"])
-    return out, times
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", default="default")
@@ -104,17 +97,17 @@ def main() -> None:
     load0 = os.getloadavg()
     rows: list[dict[str, Any]] = []
 
+    timers: list[tuple[dict[str, Any], Callable[[], dict[str, Any]], list[float]]] = []
+
     def add(
         model: str, label: str, fn: Callable[[], dict[str, Any]], ref: dict[str, Any], n: int, **kw: Any
     ) -> None:
-        log(f"  {model}: {label} x {n}")
-        out, times = timed(fn, n)
+        """First run: accuracy and the first time; the other n - 1 timings come round-robin below."""
+        log(f"  {model}: {label}")
+        out = fn()
         row = {
             "model": model,
             "peer": label,
-            "median_ms": statistics.median(times) * 1e3,
-            "min_ms": min(times) * 1e3,
-            "max_ms": max(times) * 1e3,
             "repeats": n,
             "steps": out.get("steps"),
             "nfev": out.get("nfev"),
@@ -123,6 +116,7 @@ def main() -> None:
             **kw,
         }
         rows.append(row)
+        timers.append((row, fn, [out["wall_s"]]))
 
     # --- full model -------------------------------------------------------------------------
     log(f"reference: lvadcore dt 1/32 ms, {duration:g} s (full model)")
@@ -173,6 +167,14 @@ def main() -> None:
     else:
         model_change = {}
         log("svzerod not installed (pip install 'lvadcore[bench]'): svZeroDSolver rows skipped")
+
+    # --- timing: the remaining repeats interleaved, so load drifts hit every peer alike ---------
+    for rep in range(repeats - 1):
+        log(f"timing pass {rep + 2} of {repeats} over {len(timers)} peers")
+        for _, fn, times in timers:
+            times.append(fn()["wall_s"])
+    for row, _, times in timers:
+        row.update(median_ms=statistics.median(times) * 1e3, min_ms=min(times) * 1e3, max_ms=max(times) * 1e3)
 
     # --- ratios at equal accuracy --------------------------------------------------------------
     for row in rows:
