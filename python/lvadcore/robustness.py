@@ -278,7 +278,7 @@ def plot(result: SweepResult | Mapping[str, SweepResult], path: str | Path, titl
     import matplotlib.pyplot as plt
 
     curves = dict(result) if isinstance(result, Mapping) else {"RMSE": result}
-    fig, ax = plt.subplots(figsize=(5.5, 4))
+    fig, ax = plt.subplots(figsize=(5.5, 4) if len(curves) == 1 else (6.0, 5.0))
     sd_all: list[float] = []
     for label, res in curves.items():
         sd = [r["noise_sd"] for r in res.rows]
@@ -294,7 +294,10 @@ def plot(result: SweepResult | Mapping[str, SweepResult], path: str | Path, titl
         if sd_all and min(sd_all) <= x_ref <= max(sd_all):
             ax.axvline(x_ref, color="0.7", linewidth=0.8, zorder=0)
             ax.text(x_ref, ax.get_ylim()[1], name, rotation=90, va="top", ha="right", fontsize=7)
-    ax.legend(fontsize=8)
+    if len(curves) == 1:
+        ax.legend(fontsize=8)
+    else:  # below the axes, clear of the curves and the reference lines
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2)
     ax.set_title(title or "CNN preload error vs flow noise", fontsize=10)
     fig.tight_layout()
     p = Path(path)
