@@ -255,6 +255,20 @@ def test_robustness_command(tiny: Path, cohort_dir: Path, tmp_path: Path) -> Non
     doc = json.loads((out / "robustness.json").read_text())
     assert [r["noise_sd"] for r in doc["rows"]] == [0.0, 0.5]
     assert doc["meta"]["patients"] == 4 and doc["meta"]["seed"] == 2
+    assert doc["meta"]["data_provenance"] == {}  # this directory has no manifest.json
+    (cohort_dir / "manifest.json").write_text(
+        json.dumps(
+            {"command": ["lvadcore", "cohort", "--disjoint-from", "x"], "config": {"cohort": {"seed": 7}}}
+        )
+    )
+    try:
+        assert rb.data_provenance(cohort_dir) == {
+            "command": ["lvadcore", "cohort", "--disjoint-from", "x"],
+            "seed": 7,
+            "n_patients": None,
+        }
+    finally:
+        (cohort_dir / "manifest.json").unlink()
     assert all(np.isfinite(r["rmse"]) for r in doc["rows"])
 
 

@@ -581,7 +581,7 @@ def run_conformal(
     calibration fitted on *all* patients of `data` (method = the first of `methods`) is written.
     `noise_sd` > 0 adds white noise to every window first (seeded, as `lvadcore.robustness`).
     """
-    from lvadcore.robustness import Impairment, level_rng, load_engine, predict_impaired
+    from lvadcore.robustness import Impairment, data_provenance, level_rng, load_engine, predict_impaired
     from lvadcore.windows import Windows, load_cohort
 
     a = _check_alpha(alpha)
@@ -601,6 +601,7 @@ def run_conformal(
     doc: dict[str, Any] = {
         "model": str(model),
         "data": "<in memory>" if isinstance(data, Windows) else str(data),
+        "data_provenance": {} if isinstance(data, Windows) else data_provenance(data),
         "windows": len(w),
         "patients": int(np.unique(w.patient_id).size),
         "alpha": a,

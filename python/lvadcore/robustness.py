@@ -320,6 +320,21 @@ def load_result(path: str | Path) -> SweepResult:
         ) from None
 
 
+def data_provenance(data: str | Path) -> dict[str, Any]:
+    """The generating command of a cohort directory (from its manifest.json), to show which patients
+    it holds (e.g. `--disjoint-from` the training cohort); empty if there is no readable manifest."""
+    try:
+        doc = json.loads((Path(data) / "manifest.json").read_text())
+        cohort = doc.get("config", {}).get("cohort", {})
+        return {
+            "command": doc.get("command"),
+            "seed": cohort.get("seed"),
+            "n_patients": cohort.get("n_patients"),
+        }
+    except (OSError, ValueError, AttributeError):
+        return {}
+
+
 def run_robustness(
     model: str | Path,
     data: str | Path | Windows,
@@ -342,6 +357,8 @@ def run_robustness(
     )
     res.meta["model"] = str(model)
     res.meta["data"] = "<in memory>" if isinstance(data, Windows) else str(data)
+    if not isinstance(data, Windows):
+        res.meta["data_provenance"] = data_provenance(data)
     res.meta["engine"] = type(engine).__name__
     o = Path(out)
     o.mkdir(parents=True, exist_ok=True)
@@ -361,6 +378,7 @@ __all__ = [
     "Impairment",
     "SweepResult",
     "check_smooth",
+    "data_provenance",
     "level_rng",
     "load_engine",
     "load_result",
