@@ -696,3 +696,35 @@ def test_bad_api_input(call: Callable[[], object], error: type, needles: list[st
 def test_generate_refusals_write_nothing() -> None:
     """The refused generate calls above fail before creating their output directory."""
     assert not list(Path(TINY).parent.glob("gen-*"))
+
+
+def test_refused_regeneration_leaves_the_dataset_intact(tmp_path: Path) -> None:
+    """A second generation with other settings into the same directory is refused before any write."""
+    out = tmp_path / "ds"
+    quick = Protocol(t_pump_on=2.0, t_scenario=3.0, t_end=5.0)
+    one = make_cohort(1, seed=3)
+    generate(one, sc.select("rising_pvr"), [2800.0], quick, out, progress=False)
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    with pytest.raises(FormatError, match="different generation") as info:
+        generate(one, sc.select("rising_pvr"), [3000.0], quick, out, progress=False)
+    assert info.value.field == "out"
+    after = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert after == before
+
+
+def test_failed_atomic_write_keeps_the_old_file(tmp_path: Path) -> None:
+    """Dataset files go through `atomic_write`: a writer that dies half-way leaves the old file."""
+    from lvadcore.dataset import atomic_write, write_json
+
+    target = tmp_path / "manifest.json"
+    write_json(target, {"config": 1})
+    before = target.read_bytes()
+
+    def dies(tmp: Path) -> None:
+        tmp.write_text('{"config": ')
+        raise OSError(28, "No space left on device")
+
+    with pytest.raises(OSError, match="No space"):
+        atomic_write(target, dies)
+    assert target.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["manifest.json"]
