@@ -1,8 +1,8 @@
 """Accuracy of the preload CNN against pump-flow impairments: white noise, bias and scale error.
 
-The paper trains and tests on an ideal flow signal; a real HVAD flow reading is itself an estimate
-(the paper adds 0.38 L/min of noise in places, the HVAD manual allows max(1 L/min, 20 %), a HeartMate
-3 study measured 1.63 L/min RMSE). This module measures how the estimator degrades.
+The CNN is trained and tested on an ideal (simulated) flow signal; a real HVAD flow reading is itself
+an estimate (reference levels: the paper's 0.38 L/min, the HVAD manual's error bound max(1 L/min,
+20 %), 1.63 L/min RMSE measured for HeartMate 3). This module measures how the estimator degrades.
 
 Impairment of one window `x` (L/min), in this order:
 
