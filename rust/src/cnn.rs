@@ -7,6 +7,16 @@
 //! the stored output mean and SD, so the file is the whole estimator. Loading checks the format tag,
 //! every tensor's dtype and shape against the architecture, the chained shapes, finiteness and the
 //! SHA-256 checksum; inference reuses a [`Workspace`] and allocates nothing per call.
+//!
+//! Inference runs in f32 with register-blocked convolution kernels (a block of output channels
+//! times a few 8-float vectors of positions accumulate over every tap before one store), with the
+//! following LeakyReLU and non-overlapping max pooling fused into the store. The kernels are
+//! written once over a small vector trait and instantiated for AVX2 + FMA (picked at run time on
+//! x86_64 CPUs that have them) and for plain Rust, which agree up to rounding.
+#![allow(
+    clippy::inline_always,
+    reason = "the kernels must inline into the AVX2 entry point to be compiled with its features"
+)]
 
 use std::collections::HashMap;
 
@@ -60,6 +70,10 @@ pub struct Cnn {
     max_buf: usize,
     max_scratch: usize,
     metadata: HashMap<String, String>,
+    /// The layers as executed: packed weights, fused activations.
+    plan: Vec<Op>,
+    /// The instruction set the kernels use, picked once at load.
+    simd: Simd,
 }
 
 /// Scratch buffers for one inference at a time.
@@ -399,7 +413,11 @@ impl Cnn {
             }
             None => return Err(fmt_err("checksum", "missing")),
         }
+        let (plan, plan_scratch) = build_plan(&layers, input_len);
         Ok(Cnn {
+            plan,
+            simd: Simd::detect(),
+            max_scratch: max_scratch.max(plan_scratch),
             layers,
             input_len,
             in_mean,
@@ -407,7 +425,6 @@ impl Cnn {
             out_mean,
             out_std,
             max_buf,
-            max_scratch,
             metadata: meta,
         })
     }
@@ -453,11 +470,723 @@ impl Cnn {
         for (d, &x) in ws.a.iter_mut().zip(window) {
             *d = ((x - self.in_mean) * inv) as f32;
         }
-        let (mut ch, mut len) = (1usize, self.input_len);
-        let (mut src, mut dst) = (&mut ws.a, &mut ws.b);
-        let scratch = &mut ws.c;
-        for layer in &self.layers {
-            match layer {
+        let y = match self.simd {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `Simd::detect` picked AVX2 only after checking that this CPU has AVX2 and FMA.
+            Simd::Avx2Fma => unsafe { run_avx2(&self.plan, ws) },
+            Simd::Portable => run_plan::<Portable>(&self.plan, ws),
+        };
+        Ok(f64::from(y) * self.out_std + self.out_mean)
+    }
+}
+
+/// Instruction set of the inference kernels, chosen at load time. Both give the same results up
+/// to rounding: the AVX2 kernels fuse each multiply-add (FMA), the portable ones round the product
+/// and the sum separately; the order of the sums is the same.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Simd {
+    /// 8-lane AVX2 with FMA (x86_64 CPUs that have both, checked at run time).
+    #[cfg(target_arch = "x86_64")]
+    Avx2Fma,
+    /// Plain Rust on 8-float arrays, which the compiler vectorises for the baseline target.
+    Portable,
+}
+
+impl Simd {
+    fn detect() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+                return Simd::Avx2Fma;
+            }
+        }
+        Simd::Portable
+    }
+}
+
+/// One step of the executed stack.
+#[derive(Debug, Clone)]
+enum Op {
+    Conv(ConvPlan),
+    LeakyRelu(f32),
+    MaxPool { k: usize, stride: usize },
+    Flatten,
+    Linear(LinearPlan),
+}
+
+/// Register blocking of a group of output channels: `co` channels times `nv` vectors of
+/// positions stay in registers over every input channel and tap.
+#[derive(Debug, Clone, Copy)]
+struct Block {
+    co0: usize,
+    co: usize,
+    nv: usize,
+}
+
+/// Vectors of positions per tile for a block of `co` output channels (at most 12 accumulators).
+fn vectors_for(co: usize) -> usize {
+    match co {
+        1 | 2 => 4,
+        3 | 4 => 3,
+        _ => 2,
+    }
+}
+
+/// A convolution prepared for the kernels.
+#[derive(Debug, Clone)]
+struct ConvPlan {
+    cin: usize,
+    cout: usize,
+    len: usize,
+    out_len: usize,
+    /// Phases of the scratch layout: the stride times the fused pooling.
+    phases: usize,
+    pad_l: usize,
+    /// Length of each phase row in the scratch buffer, with room for the last tile's overrun.
+    plen: usize,
+    /// Non-overlapping max pooling fused into the store (1: none): output `t` is the max of the
+    /// convolution outputs `pool t + q`, `q < pool`.
+    pool: usize,
+    /// Offset into the phase rows of tap (ci, j) of pooling offset q, at `(q cin + ci) k + j`:
+    /// padded index `P = phases t + q stride + j` sits at row `ci phases + P mod phases`, column
+    /// `t + (q stride + j) div phases`.
+    taps: Vec<usize>,
+    blocks: Vec<Block>,
+    /// Weights of each block, tap-major: `w[block start + (ci k + j) co + c]`.
+    wp: Vec<f32>,
+    b: Vec<f32>,
+    /// Slope of a LeakyReLU fused into the store.
+    slope: Option<f32>,
+}
+
+/// A fully connected layer with an optional fused LeakyReLU.
+#[derive(Debug, Clone)]
+struct LinearPlan {
+    w: Vec<f32>,
+    b: Vec<f32>,
+    nin: usize,
+    nout: usize,
+    slope: Option<f32>,
+}
+
+/// Most output channels per register block.
+const MAX_BLOCK_CO: usize = 6;
+/// Lanes of every vector type below.
+const LANES: usize = 8;
+
+/// The executed stack of `layers` (activations fused into the layer before them) and the scratch
+/// length the convolutions need.
+fn build_plan(layers: &[Layer], input_len: usize) -> (Vec<Op>, usize) {
+    let mut plan: Vec<Op> = Vec::with_capacity(layers.len());
+    let mut scratch = 0usize;
+    let mut len = input_len;
+    // Set when a convolution took in the max pooling that follows it.
+    let mut skip_pool = false;
+    for (li, layer) in layers.iter().enumerate() {
+        match layer {
+            Layer::Conv1d {
+                w,
+                b,
+                cin,
+                cout,
+                k,
+                stride,
+                pad_l,
+                pad_r,
+                ..
+            } => {
+                let (cin, cout, k, stride) = (*cin, *cout, *k, *stride);
+                let conv_len = (len + pad_l + pad_r - k) / stride + 1;
+                // A following LeakyReLU (monotonic) and non-overlapping max pooling fuse in.
+                let mut next = layers[li + 1..].iter();
+                let mut after = next.next();
+                if let Some(Layer::LeakyRelu { .. }) = after {
+                    after = next.next();
+                }
+                let pool = match after {
+                    Some(Layer::MaxPool1d { k: pk, stride: ps }) if pk == ps && *pk > 1 => *pk,
+                    _ => 1,
+                };
+                if pool > 1 {
+                    skip_pool = true;
+                }
+                let out_len = conv_len / pool;
+                let phases = stride * pool;
+                let nblocks = cout.div_ceil(MAX_BLOCK_CO);
+                let per = cout.div_ceil(nblocks);
+                let blocks: Vec<Block> = (0..nblocks)
+                    .map(|i| {
+                        let co0 = i * per;
+                        let co = per.min(cout - co0);
+                        Block {
+                            co0,
+                            co,
+                            nv: vectors_for(co),
+                        }
+                    })
+                    .filter(|bl| bl.co > 0)
+                    .collect();
+                // Every tile reads whole vectors: the last one may run past `out_len`.
+                let span = blocks
+                    .iter()
+                    .map(|bl| out_len.div_ceil(bl.nv * LANES) * bl.nv * LANES)
+                    .max()
+                    .unwrap_or(out_len);
+                let reach = ((pool - 1) * stride + k - 1) / phases;
+                let plen = (reach + span).max((len + pad_l).div_ceil(phases));
+                scratch = scratch.max(cin * phases * plen);
+                let mut taps = Vec::with_capacity(pool * cin * k);
+                for q in 0..pool {
+                    for ci in 0..cin {
+                        for j in 0..k {
+                            let p = q * stride + j;
+                            taps.push((ci * phases + p % phases) * plen + p / phases);
+                        }
+                    }
+                }
+                let nk = cin * k;
+                let mut wp = Vec::with_capacity(cout * nk);
+                for bl in &blocks {
+                    for c in 0..nk {
+                        for co in bl.co0..bl.co0 + bl.co {
+                            wp.push(w[co * nk + c]);
+                        }
+                    }
+                }
+                plan.push(Op::Conv(ConvPlan {
+                    cin,
+                    cout,
+                    len,
+                    out_len,
+                    phases,
+                    pad_l: *pad_l,
+                    plen,
+                    pool,
+                    taps,
+                    blocks,
+                    wp,
+                    b: b.clone(),
+                    slope: None,
+                }));
+                len = out_len;
+            }
+            Layer::LeakyRelu { slope } => match plan.last_mut() {
+                Some(Op::Conv(c)) if c.slope.is_none() => c.slope = Some(*slope),
+                Some(Op::Linear(l)) if l.slope.is_none() => l.slope = Some(*slope),
+                _ => plan.push(Op::LeakyRelu(*slope)),
+            },
+            Layer::MaxPool1d { .. } if skip_pool => skip_pool = false,
+            Layer::MaxPool1d { k, stride } => {
+                len = (len - k) / stride + 1;
+                plan.push(Op::MaxPool {
+                    k: *k,
+                    stride: *stride,
+                });
+            }
+            Layer::Flatten => plan.push(Op::Flatten),
+            Layer::Linear { w, b, nin, nout } => {
+                len = *nout;
+                plan.push(Op::Linear(LinearPlan {
+                    w: w.clone(),
+                    b: b.clone(),
+                    nin: *nin,
+                    nout: *nout,
+                    slope: None,
+                }));
+            }
+        }
+    }
+    (plan, scratch)
+}
+
+/// An 8-lane float vector.
+///
+/// # Safety
+///
+/// Every method may use instructions of the implementing type's instruction set: callers must
+/// know the CPU has it (the portable type needs nothing). Pointers must be valid for 8 floats.
+trait Vector: Copy {
+    unsafe fn splat(x: f32) -> Self;
+    unsafe fn load(p: *const f32) -> Self;
+    unsafe fn store(self, p: *mut f32);
+    /// `self * a + b` (fused on FMA hardware).
+    unsafe fn mul_add(self, a: Self, b: Self) -> Self;
+    /// LeakyReLU with `0 <= slope < 1`: `max(x, slope x)`.
+    unsafe fn leaky(self, slope: Self) -> Self;
+    unsafe fn max(self, o: Self) -> Self;
+}
+
+#[derive(Clone, Copy)]
+struct Portable([f32; LANES]);
+
+impl Vector for Portable {
+    #[inline(always)]
+    unsafe fn splat(x: f32) -> Self {
+        Portable([x; LANES])
+    }
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> Self {
+        // SAFETY: the caller guarantees `p` is valid for LANES floats.
+        Portable(unsafe { p.cast::<[f32; LANES]>().read_unaligned() })
+    }
+    #[inline(always)]
+    unsafe fn store(self, p: *mut f32) {
+        // SAFETY: the caller guarantees `p` is valid for LANES floats.
+        unsafe { p.cast::<[f32; LANES]>().write_unaligned(self.0) }
+    }
+    #[inline(always)]
+    unsafe fn mul_add(self, a: Self, b: Self) -> Self {
+        let mut r = b.0;
+        for ((r, x), y) in r.iter_mut().zip(self.0).zip(a.0) {
+            *r += x * y;
+        }
+        Portable(r)
+    }
+    #[inline(always)]
+    unsafe fn leaky(self, slope: Self) -> Self {
+        let mut r = self.0;
+        for (r, s) in r.iter_mut().zip(slope.0) {
+            *r = r.max(*r * s);
+        }
+        Portable(r)
+    }
+    #[inline(always)]
+    unsafe fn max(self, o: Self) -> Self {
+        let mut r = self.0;
+        for (r, o) in r.iter_mut().zip(o.0) {
+            *r = r.max(o);
+        }
+        Portable(r)
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::{
+        __m256, _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_max_ps, _mm256_mul_ps, _mm256_set1_ps,
+        _mm256_storeu_ps,
+    };
+
+    #[derive(Clone, Copy)]
+    pub(super) struct Avx2(__m256);
+
+    // SAFETY (for every method): the caller guarantees AVX2 and FMA (the trait's contract) and,
+    // for loads and stores, that the pointer is valid for 8 floats.
+    impl super::Vector for Avx2 {
+        #[inline(always)]
+        unsafe fn splat(x: f32) -> Self {
+            // SAFETY: AVX is present (trait contract).
+            Avx2(unsafe { _mm256_set1_ps(x) })
+        }
+        #[inline(always)]
+        unsafe fn load(p: *const f32) -> Self {
+            // SAFETY: AVX is present and `p` is valid for 8 floats (trait contract).
+            Avx2(unsafe { _mm256_loadu_ps(p) })
+        }
+        #[inline(always)]
+        unsafe fn store(self, p: *mut f32) {
+            // SAFETY: AVX is present and `p` is valid for 8 floats (trait contract).
+            unsafe { _mm256_storeu_ps(p, self.0) }
+        }
+        #[inline(always)]
+        unsafe fn mul_add(self, a: Self, b: Self) -> Self {
+            // SAFETY: FMA is present (trait contract).
+            Avx2(unsafe { _mm256_fmadd_ps(self.0, a.0, b.0) })
+        }
+        #[inline(always)]
+        unsafe fn leaky(self, slope: Self) -> Self {
+            // SAFETY: AVX is present (trait contract).
+            Avx2(unsafe { _mm256_max_ps(self.0, _mm256_mul_ps(self.0, slope.0)) })
+        }
+        #[inline(always)]
+        unsafe fn max(self, o: Self) -> Self {
+            // SAFETY: AVX is present (trait contract).
+            Avx2(unsafe { _mm256_max_ps(self.0, o.0) })
+        }
+    }
+}
+
+/// The whole forward pass with AVX2 + FMA kernels.
+///
+/// # Safety
+///
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn run_avx2(plan: &[Op], ws: &mut Workspace) -> f32 {
+    run_plan::<avx2::Avx2>(plan, ws)
+}
+
+/// Run the plan on the normalised input in `ws.a`; returns the (normalised) output.
+///
+/// Every kernel checks the lengths it relies on, so this is safe for `Portable`; for other vector
+/// types the caller must ensure the CPU has their instruction set (see [`Vector`]).
+#[inline(always)]
+fn run_plan<V: Vector>(plan: &[Op], ws: &mut Workspace) -> f32 {
+    let (mut src, mut dst) = (&mut ws.a, &mut ws.b);
+    let scratch = &mut ws.c;
+    let mut n = 0usize; // values in `src` (channels x length)
+    let mut len = 0usize; // length of each channel row in `src`
+    for op in plan {
+        match op {
+            Op::Conv(c) => {
+                conv::<V>(
+                    c,
+                    &src[..c.cin * c.len],
+                    scratch,
+                    &mut dst[..c.cout * c.out_len],
+                );
+                len = c.out_len;
+                n = c.cout * len;
+                std::mem::swap(&mut src, &mut dst);
+            }
+            Op::LeakyRelu(slope) => {
+                for v in &mut src[..n] {
+                    *v = v.max(*v * slope);
+                }
+            }
+            Op::MaxPool { k, stride } => {
+                let ch = n / len;
+                let out_len = (len - k) / stride + 1;
+                for (c, drow) in dst[..ch * out_len].chunks_exact_mut(out_len).enumerate() {
+                    let row = &src[c * len..(c + 1) * len];
+                    for (t, d) in drow.iter_mut().enumerate() {
+                        let s = t * stride;
+                        *d = row[s..s + k]
+                            .iter()
+                            .copied()
+                            .fold(f32::NEG_INFINITY, f32::max);
+                    }
+                }
+                len = out_len;
+                n = ch * len;
+                std::mem::swap(&mut src, &mut dst);
+            }
+            Op::Flatten => len = n,
+            Op::Linear(l) => {
+                linear::<V>(l, &src[..l.nin], &mut dst[..l.nout]);
+                len = l.nout;
+                n = len;
+                std::mem::swap(&mut src, &mut dst);
+            }
+        }
+    }
+    src[0]
+}
+
+/// Convolution: copy the input zero-padded into `scratch` as `phases` rows per channel
+/// (`phase[ci][r][m] = x_padded[ci][m phases + r]`, so every tap reads a contiguous run), then
+/// run the register-blocked kernel on each block of output channels.
+#[inline(always)]
+fn conv<V: Vector>(c: &ConvPlan, x: &[f32], scratch: &mut [f32], out: &mut [f32]) {
+    let (s, plen) = (c.phases, c.plen);
+    for (xrow, rows) in x
+        .chunks_exact(c.len)
+        .zip(scratch.chunks_exact_mut(s * plen))
+    {
+        match s {
+            1 => split_phases::<1>(xrow, rows, c.pad_l, plen),
+            2 => split_phases::<2>(xrow, rows, c.pad_l, plen),
+            3 => split_phases::<3>(xrow, rows, c.pad_l, plen),
+            4 => split_phases::<4>(xrow, rows, c.pad_l, plen),
+            _ => {
+                rows.fill(0.0);
+                for (i, &v) in xrow.iter().enumerate() {
+                    let p = i + c.pad_l;
+                    rows[(p % s) * plen + p / s] = v;
+                }
+            }
+        }
+    }
+    let scratch = &scratch[..c.cin * s * plen];
+    let nk = c.taps.len() / c.pool;
+    let mut woff = 0;
+    for bl in &c.blocks {
+        let w = &c.wp[woff..woff + nk * bl.co];
+        woff += nk * bl.co;
+        let args = (
+            scratch,
+            c.taps.as_slice(),
+            w,
+            &c.b[..],
+            c.slope,
+            &mut *out,
+            c.out_len,
+            bl.co0,
+            c.pool,
+        );
+        match (bl.co, bl.nv) {
+            (1, 4) => conv_block::<V, 1, 4>(args),
+            (2, 4) => conv_block::<V, 2, 4>(args),
+            (3, 3) => conv_block::<V, 3, 3>(args),
+            (4, 3) => conv_block::<V, 4, 3>(args),
+            (5, 2) => conv_block::<V, 5, 2>(args),
+            (6, 2) => conv_block::<V, 6, 2>(args),
+            _ => unreachable!("blocks hold 1 to {MAX_BLOCK_CO} channels"),
+        }
+    }
+}
+
+/// Zero-pad one input row by `pad_l` on the left and split it into `S` phase rows of `plen`
+/// (`rows[r plen + m] = x_padded[m S + r]`, zero beyond the input).
+#[inline(always)]
+fn split_phases<const S: usize>(x: &[f32], rows: &mut [f32], pad_l: usize, plen: usize) {
+    rows.fill(0.0);
+    let len = x.len();
+    // Padded chunks m_lo .. m_hi lie wholly inside the input: a straight S-way deinterleave.
+    let m_lo = pad_l.div_ceil(S);
+    let m_hi = ((len + pad_l) / S).max(m_lo);
+    let (i_lo, i_hi) = (m_lo * S - pad_l, (m_hi * S - pad_l).min(len));
+    if S == 1 {
+        rows[pad_l..pad_l + len].copy_from_slice(x);
+        return;
+    }
+    for (i, &v) in x.iter().enumerate().take(i_lo) {
+        let p = i + pad_l;
+        rows[(p % S) * plen + p / S] = v;
+    }
+    for (i, &v) in x.iter().enumerate().skip(i_hi) {
+        let p = i + pad_l;
+        rows[(p % S) * plen + p / S] = v;
+    }
+    let mut split: [&mut [f32]; S] = std::array::from_fn(|_| <&mut [f32]>::default());
+    let mut rest = rows;
+    for row in &mut split {
+        let (head, tail) = std::mem::take(&mut rest).split_at_mut(plen);
+        *row = &mut head[m_lo..m_hi];
+        rest = tail;
+    }
+    for (m, chunk) in x[i_lo..i_hi].chunks_exact(S).enumerate() {
+        for r in 0..S {
+            split[r][m] = chunk[r];
+        }
+    }
+}
+
+type BlockArgs<'a> = (
+    &'a [f32],
+    &'a [usize],
+    &'a [f32],
+    &'a [f32],
+    Option<f32>,
+    &'a mut [f32],
+    usize,
+    usize,
+    usize,
+);
+
+/// Output channels `co0 .. co0 + CO` over all positions, in tiles of `NV` vectors: each tile's
+/// `CO x NV` accumulators start at the bias and take every tap (input channel and kernel index)
+/// in order; with pooling this is done for each pooling offset and the maximum kept; then the
+/// fused LeakyReLU and one store.
+#[inline(always)]
+fn conv_block<V: Vector, const CO: usize, const NV: usize>(
+    (xs, taps, w, bias, slope, out, out_len, co0, pool): BlockArgs<'_>,
+) {
+    let tw = NV * LANES;
+    let tiles = out_len.div_ceil(tw);
+    let max_tap = taps.iter().copied().max().unwrap_or(0);
+    let nk = taps.len() / pool.max(1);
+    // These bounds make every raw access below in range.
+    assert!(max_tap + tiles * tw <= xs.len(), "scratch too short");
+    assert!(pool >= 1 && w.len() == nk * CO, "packed weights");
+    assert!(bias.len() >= co0 + CO && out.len() >= (co0 + CO) * out_len);
+    let xp = xs.as_ptr();
+    let wp = w.as_ptr();
+    for tile in 0..tiles {
+        let t0 = tile * tw;
+        // SAFETY: the vector instructions are available (caller's contract, see `run_plan`);
+        // reads are at `off + t0 + v LANES + 0..LANES <= max_tap + tiles tw <= xs.len()` and
+        // `c CO + co < nk CO == w.len()`, both asserted above.
+        let acc = unsafe {
+            let mut best = [[V::splat(0.0); NV]; CO];
+            for (q, qtaps) in taps.chunks_exact(nk).enumerate() {
+                let mut acc = [[V::splat(0.0); NV]; CO];
+                for (co, a) in acc.iter_mut().enumerate() {
+                    *a = [V::splat(bias[co0 + co]); NV];
+                }
+                for (c, &off) in qtaps.iter().enumerate() {
+                    let p = xp.add(off + t0);
+                    let mut xv = [V::splat(0.0); NV];
+                    for (v, x) in xv.iter_mut().enumerate() {
+                        *x = V::load(p.add(v * LANES));
+                    }
+                    let wc = wp.add(c * CO);
+                    for (co, a) in acc.iter_mut().enumerate() {
+                        let wv = V::splat(*wc.add(co));
+                        for v in 0..NV {
+                            a[v] = wv.mul_add(xv[v], a[v]);
+                        }
+                    }
+                }
+                if q == 0 {
+                    best = acc;
+                } else {
+                    for (b, a) in best.iter_mut().zip(&acc) {
+                        for v in 0..NV {
+                            b[v] = b[v].max(a[v]);
+                        }
+                    }
+                }
+            }
+            if let Some(s) = slope {
+                let sv = V::splat(s);
+                for a in &mut best {
+                    for v in a.iter_mut() {
+                        *v = v.leaky(sv);
+                    }
+                }
+            }
+            best
+        };
+        let valid = tw.min(out_len - t0);
+        for (co, a) in acc.iter().enumerate() {
+            let orow = &mut out[(co0 + co) * out_len + t0..(co0 + co) * out_len + t0 + valid];
+            if valid == tw {
+                for (v, av) in a.iter().enumerate() {
+                    // SAFETY: `orow` holds `tw = NV LANES` floats; the vector ISA is available.
+                    unsafe { av.store(orow.as_mut_ptr().add(v * LANES)) };
+                }
+            } else {
+                let mut tmp = [0.0f32; 4 * LANES];
+                for (v, av) in a.iter().enumerate() {
+                    // SAFETY: `tmp` holds 4 LANES >= NV LANES floats; the vector ISA is available.
+                    unsafe { av.store(tmp.as_mut_ptr().add(v * LANES)) };
+                }
+                orow.copy_from_slice(&tmp[..valid]);
+            }
+        }
+    }
+}
+
+/// Fully connected layer: eight rows at a time share each input vector load.
+#[inline(always)]
+fn linear<V: Vector>(l: &LinearPlan, x: &[f32], out: &mut [f32]) {
+    const ROWS: usize = 8;
+    let nin = l.nin;
+    let nv = nin / LANES;
+    let body = nv * LANES;
+    assert!(x.len() == nin && l.w.len() == nin * l.nout && out.len() == l.nout);
+    let wp = l.w.as_ptr();
+    let xp = x.as_ptr();
+    let mut o = 0;
+    while o < l.nout {
+        let rows = ROWS.min(l.nout - o);
+        let mut sums = [0.0f32; ROWS];
+        // SAFETY: the vector ISA is available (caller's contract); row `o + r < nout` and
+        // `i LANES + LANES <= body <= nin`, so reads stay in `w` and `x` (lengths asserted above).
+        unsafe {
+            let mut acc = [V::splat(0.0); ROWS];
+            for i in 0..nv {
+                let xv = V::load(xp.add(i * LANES));
+                for (r, a) in acc.iter_mut().enumerate().take(rows) {
+                    *a = V::load(wp.add((o + r) * nin + i * LANES)).mul_add(xv, *a);
+                }
+            }
+            for (a, s) in acc.iter().zip(sums.iter_mut()) {
+                let mut lanes = [0.0f32; LANES];
+                a.store(lanes.as_mut_ptr());
+                *s = lanes.iter().sum();
+            }
+        }
+        for (r, s) in sums.iter().enumerate().take(rows) {
+            let row = &l.w[(o + r) * nin..(o + r + 1) * nin];
+            let tail: f32 = row[body..].iter().zip(&x[body..]).map(|(a, b)| a * b).sum();
+            let mut y = l.b[o + r] + s + tail;
+            if let Some(sl) = l.slope {
+                y = y.max(y * sl);
+            }
+            out[o + r] = y;
+        }
+        o += rows;
+    }
+}
+
+/// Length of each phase row of the padded input: enough for every tap of every output.
+fn padded_phase_len(len: usize, pad_l: usize, k: usize, stride: usize, out_len: usize) -> usize {
+    let need = (out_len - 1) * stride + k; // last padded index read, plus one
+    need.max(len + pad_l).div_ceil(stride)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{Cnn, Layer, Simd, Workspace};
+
+    /// Deterministic pseudo-random numbers in [-1, 1).
+    struct Lcg(u64);
+    impl Lcg {
+        fn next(&mut self) -> f32 {
+            self.0 = self
+                .0
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            ((self.0 >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+        }
+    }
+
+    fn conv(
+        r: &mut Lcg,
+        cin: usize,
+        cout: usize,
+        k: usize,
+        stride: usize,
+        pad: (usize, usize),
+    ) -> Layer {
+        Layer::Conv1d {
+            w: (0..cout * cin * k).map(|_| 0.5 * r.next()).collect(),
+            b: (0..cout).map(|_| 0.1 * r.next()).collect(),
+            cin,
+            cout,
+            k,
+            stride,
+            pad_l: pad.0,
+            pad_r: pad.1,
+            plen: 0,
+            taps: Vec::new(),
+        }
+    }
+
+    fn linear(r: &mut Lcg, nin: usize, nout: usize) -> Layer {
+        Layer::Linear {
+            w: (0..nin * nout).map(|_| 0.4 * r.next()).collect(),
+            b: (0..nout).map(|_| 0.1 * r.next()).collect(),
+            nin,
+            nout,
+        }
+    }
+
+    /// Every register-block shape, phase count 1 to 6, fused and unfused pooling and activations.
+    fn layers(r: &mut Lcg) -> Vec<Layer> {
+        let relu = || Layer::LeakyRelu { slope: 0.01 };
+        vec![
+            conv(r, 1, 1, 5, 1, (2, 2)),
+            relu(),
+            conv(r, 1, 2, 4, 1, (1, 2)),
+            relu(),
+            conv(r, 2, 6, 3, 2, (1, 1)),
+            relu(),
+            Layer::MaxPool1d { k: 2, stride: 2 },
+            conv(r, 6, 7, 3, 1, (1, 1)),
+            Layer::MaxPool1d { k: 3, stride: 3 },
+            relu(),
+            conv(r, 7, 13, 2, 3, (0, 1)),
+            Layer::MaxPool1d { k: 2, stride: 2 },
+            relu(),
+            Layer::MaxPool1d { k: 3, stride: 2 },
+            relu(),
+            conv(r, 13, 4, 1, 1, (0, 0)),
+            Layer::Flatten,
+            linear(r, 4, 9),
+            relu(),
+            linear(r, 9, 1),
+        ]
+    }
+
+    /// Straightforward f64 forward pass of `layers`.
+    fn reference(layers: &[Layer], x: &[f32]) -> f64 {
+        let mut a: Vec<Vec<f64>> = vec![x.iter().map(|&v| f64::from(v)).collect()];
+        for l in layers {
+            a = match l {
                 Layer::Conv1d {
                     w,
                     b,
@@ -466,177 +1195,138 @@ impl Cnn {
                     k,
                     stride,
                     pad_l,
-                    plen,
-                    taps,
+                    pad_r,
                     ..
                 } => {
-                    let out_len = conv_out_len(layer, len);
-                    let geom = ConvGeom {
-                        len,
-                        cin: *cin,
-                        k: *k,
-                        stride: *stride,
-                        pad_l: *pad_l,
-                        plen: *plen,
-                        out_len,
-                    };
-                    conv1d(
-                        &src[..cin * len],
-                        w,
-                        b,
-                        taps,
-                        &geom,
-                        &mut dst[..cout * out_len],
-                        scratch,
-                    );
-                    ch = *cout;
-                    len = out_len;
-                    std::mem::swap(&mut src, &mut dst);
+                    let len = a[0].len();
+                    let out_len = (len + pad_l + pad_r - k) / stride + 1;
+                    (0..*cout)
+                        .map(|co| {
+                            (0..out_len)
+                                .map(|t| {
+                                    let mut s = f64::from(b[co]);
+                                    for (ci, row) in a.iter().enumerate() {
+                                        for j in 0..*k {
+                                            let i = t * stride + j;
+                                            if i >= *pad_l && i - pad_l < len {
+                                                s += f64::from(w[(co * cin + ci) * k + j])
+                                                    * row[i - pad_l];
+                                            }
+                                        }
+                                    }
+                                    s
+                                })
+                                .collect()
+                        })
+                        .collect()
                 }
-                Layer::LeakyRelu { slope } => {
-                    for v in &mut src[..ch * len] {
-                        if *v < 0.0 {
-                            *v *= slope;
-                        }
-                    }
-                }
-                Layer::MaxPool1d { k, stride } => {
-                    let out_len = (len - k) / stride + 1;
-                    for c in 0..ch {
-                        let row = &src[c * len..(c + 1) * len];
-                        for t in 0..out_len {
-                            let s = t * stride;
-                            dst[c * out_len + t] = row[s..s + k]
-                                .iter()
-                                .copied()
-                                .fold(f32::NEG_INFINITY, f32::max);
-                        }
-                    }
-                    len = out_len;
-                    std::mem::swap(&mut src, &mut dst);
-                }
-                Layer::Flatten => {
-                    len *= ch;
-                    ch = 1;
-                }
-                Layer::Linear { w, b, nin, nout } => {
-                    let x = &src[..*nin];
-                    for o in 0..*nout {
-                        let row = &w[o * nin..(o + 1) * nin];
-                        dst[o] = b[o] + dot(row, x);
-                    }
-                    len = *nout;
-                    std::mem::swap(&mut src, &mut dst);
-                }
-            }
-        }
-        Ok(f64::from(src[0]) * self.out_std + self.out_mean)
-    }
-}
-
-fn conv_out_len(layer: &Layer, len: usize) -> usize {
-    match layer {
-        Layer::Conv1d {
-            k,
-            stride,
-            pad_l,
-            pad_r,
-            ..
-        } => (len + pad_l + pad_r - k) / stride + 1,
-        _ => len,
-    }
-}
-
-#[inline]
-fn dot(a: &[f32], b: &[f32]) -> f32 {
-    // Eight independent partial sums let the compiler vectorise the reduction.
-    let mut acc = [0.0f32; 8];
-    let n8 = a.len() / 8 * 8;
-    for (ca, cb) in a[..n8].chunks_exact(8).zip(b[..n8].chunks_exact(8)) {
-        for j in 0..8 {
-            acc[j] += ca[j] * cb[j];
-        }
-    }
-    let mut s: f32 = acc.iter().sum();
-    for (x, y) in a[n8..].iter().zip(&b[n8..]) {
-        s += x * y;
-    }
-    s
-}
-
-/// Shapes of one convolution call.
-struct ConvGeom {
-    len: usize,
-    cin: usize,
-    k: usize,
-    stride: usize,
-    pad_l: usize,
-    plen: usize,
-    out_len: usize,
-}
-
-/// Direct 1-D convolution with zero padding: out[co][t] = b[co] + sum_ci sum_j w[co][ci][j] x[ci][t s + j - pad_l].
-///
-/// The input is copied once into `scratch` zero-padded and split into s phase rows
-/// (`phase[ci][r][m] = x_padded[ci][m s + r]`), so tap (ci, j) reads the contiguous run starting at
-/// `taps[ci k + j] + t`. Outputs are computed in register tiles of `TILE` positions that accumulate
-/// over every input channel and tap before one store, which the compiler vectorises.
-fn conv1d(
-    x: &[f32],
-    w: &[f32],
-    b: &[f32],
-    taps: &[usize],
-    g: &ConvGeom,
-    out: &mut [f32],
-    scratch: &mut [f32],
-) {
-    const TILE: usize = 16;
-    let (len, plen, stride) = (g.len, g.plen, g.stride);
-    for ci in 0..g.cin {
-        let xrow = &x[ci * len..(ci + 1) * len];
-        for r in 0..stride {
-            let prow = &mut scratch[(ci * stride + r) * plen..(ci * stride + r + 1) * plen];
-            for (m, p) in prow.iter_mut().enumerate() {
-                let i = m * stride + r; // index into the padded row
-                *p = if i >= g.pad_l && i - g.pad_l < len {
-                    xrow[i - g.pad_l]
-                } else {
-                    0.0
-                };
-            }
-        }
-    }
-    let scratch = &*scratch;
-    let nk = g.cin * g.k;
-    for (co, orow) in out.chunks_exact_mut(g.out_len).enumerate() {
-        let wco = &w[co * nk..(co + 1) * nk];
-        let mut t0 = 0;
-        while t0 + TILE <= g.out_len {
-            let mut acc = [b[co]; TILE];
-            for (&wj, &off) in wco.iter().zip(taps) {
-                let xs: &[f32; TILE] = scratch[off + t0..off + t0 + TILE]
-                    .try_into()
-                    .unwrap_or(&[0.0; TILE]);
-                for l in 0..TILE {
-                    acc[l] += wj * xs[l];
-                }
-            }
-            orow[t0..t0 + TILE].copy_from_slice(&acc);
-            t0 += TILE;
-        }
-        for (t, o) in orow.iter_mut().enumerate().skip(t0) {
-            *o = b[co]
-                + wco
+                Layer::LeakyRelu { slope } => a
                     .iter()
-                    .zip(taps)
-                    .map(|(&wj, &off)| wj * scratch[off + t])
-                    .sum::<f32>();
+                    .map(|row| {
+                        row.iter()
+                            .map(|&v| if v < 0.0 { v * f64::from(*slope) } else { v })
+                            .collect()
+                    })
+                    .collect(),
+                Layer::MaxPool1d { k, stride } => a
+                    .iter()
+                    .map(|row| {
+                        (0..=(row.len() - k) / stride)
+                            .map(|t| {
+                                row[t * stride..t * stride + k]
+                                    .iter()
+                                    .copied()
+                                    .fold(f64::NEG_INFINITY, f64::max)
+                            })
+                            .collect()
+                    })
+                    .collect(),
+                Layer::Flatten => vec![a.concat()],
+                Layer::Linear { w, b, nin, nout } => vec![(0..*nout)
+                    .map(|o| {
+                        f64::from(b[o])
+                            + (0..*nin)
+                                .map(|i| f64::from(w[o * nin + i]) * a[0][i])
+                                .sum::<f64>()
+                    })
+                    .collect()],
+            };
+        }
+        a[0][0]
+    }
+
+    #[test]
+    fn kernels_match_reference_on_every_block_shape() {
+        let mut r = Lcg(3);
+        let layers = layers(&mut r);
+        let (plan, scratch) = super::build_plan(&layers, 203);
+        let phases: Vec<(usize, usize, bool)> = plan
+            .iter()
+            .filter_map(|op| match op {
+                super::Op::Conv(c) => Some((c.phases, c.pool, c.slope.is_some())),
+                _ => None,
+            })
+            .collect();
+        let fused = [
+            (1, 1, true),
+            (1, 1, true),
+            (4, 2, true),
+            (3, 3, true),
+            (6, 2, true),
+        ];
+        assert_eq!(phases, [&fused[..], &[(1, 1, false)]].concat());
+        assert_eq!(plan.len(), 6 + 4 + 1); // 6 conv, pool, relu, flatten, 2 linear
+        let mut ws = Workspace {
+            a: vec![0.0; 4096],
+            b: vec![0.0; 4096],
+            c: vec![0.0; scratch],
+        };
+        let mut simds = vec![Simd::Portable];
+        if Simd::detect() != Simd::Portable {
+            simds.push(Simd::detect());
+        }
+        for _ in 0..20 {
+            let x: Vec<f32> = (0..203).map(|_| r.next()).collect();
+            let want = reference(&layers, &x);
+            for &simd in &simds {
+                ws.a[..203].copy_from_slice(&x);
+                let got = match simd {
+                    #[cfg(target_arch = "x86_64")]
+                    // SAFETY: `Simd::detect` returned AVX2 only where the CPU has AVX2 and FMA.
+                    Simd::Avx2Fma => unsafe { super::run_avx2(&plan, &mut ws) },
+                    Simd::Portable => super::run_plan::<super::Portable>(&plan, &mut ws),
+                };
+                let err = (f64::from(got) - want).abs();
+                assert!(err < 1e-5 * (1.0 + want.abs()), "{simd:?}: {got} vs {want}");
+            }
         }
     }
-}
 
-/// Length of each phase row of the padded input: enough for every tap of every output.
-fn padded_phase_len(len: usize, pad_l: usize, k: usize, stride: usize, out_len: usize) -> usize {
-    let need = (out_len - 1) * stride + k; // last padded index read, plus one
-    need.max(len + pad_l).div_ceil(stride)
+    #[test]
+    fn portable_matches_detected_on_default_model() {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../python/lvadcore/data/default_cnn.safetensors"
+        );
+        let fast = Cnn::load(std::path::Path::new(path)).unwrap();
+        let mut portable = fast.clone();
+        portable.simd = Simd::Portable;
+        let (mut wf, mut wp) = (fast.workspace(), portable.workspace());
+        let mut worst: f64 = 0.0;
+        for w in 0..100 {
+            let x: Vec<f64> = (0..fast.input_len())
+                .map(|i| 5.0 + 3.0 * ((i as f64) * 0.03 + f64::from(w)).sin())
+                .collect();
+            let (a, b) = (
+                fast.predict(&x, &mut wf).unwrap(),
+                portable.predict(&x, &mut wp).unwrap(),
+            );
+            worst = worst.max((a - b).abs());
+        }
+        assert!(
+            worst <= 1e-4,
+            "max |{:?} - portable| = {worst} mmHg",
+            fast.simd
+        );
+    }
 }
