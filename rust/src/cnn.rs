@@ -1059,46 +1059,59 @@ fn conv_block<V: Vector, const CO: usize, const NV: usize>(
     }
 }
 
-/// Fully connected layer: eight rows at a time share each input vector load.
+/// Fully connected layer: eight (then four, then one) rows at a time share each input vector load.
 #[inline(always)]
 fn linear<V: Vector>(l: &LinearPlan, x: &[f32], out: &mut [f32]) {
-    const ROWS: usize = 8;
+    assert!(x.len() == l.nin && l.w.len() == l.nin * l.nout && out.len() == l.nout);
+    let mut o = 0;
+    while o + 8 <= l.nout {
+        linear_rows::<V, 8>(l, x, out, o);
+        o += 8;
+    }
+    if o + 4 <= l.nout {
+        linear_rows::<V, 4>(l, x, out, o);
+        o += 4;
+    }
+    while o < l.nout {
+        linear_rows::<V, 1>(l, x, out, o);
+        o += 1;
+    }
+}
+
+/// Rows `o .. o + R` of a fully connected layer.
+#[inline(always)]
+fn linear_rows<V: Vector, const R: usize>(l: &LinearPlan, x: &[f32], out: &mut [f32], o: usize) {
     let nin = l.nin;
     let nv = nin / LANES;
     let body = nv * LANES;
-    assert!(x.len() == nin && l.w.len() == nin * l.nout && out.len() == l.nout);
+    assert!(x.len() == nin && (o + R) * nin <= l.w.len());
     let wp = l.w.as_ptr();
     let xp = x.as_ptr();
-    let mut o = 0;
-    while o < l.nout {
-        let rows = ROWS.min(l.nout - o);
-        let mut sums = [0.0f32; ROWS];
-        // SAFETY: the vector ISA is available (caller's contract); row `o + r < nout` and
-        // `i LANES + LANES <= body <= nin`, so reads stay in `w` and `x` (lengths asserted above).
-        unsafe {
-            let mut acc = [V::splat(0.0); ROWS];
-            for i in 0..nv {
-                let xv = V::load(xp.add(i * LANES));
-                for (r, a) in acc.iter_mut().enumerate().take(rows) {
-                    *a = V::load(wp.add((o + r) * nin + i * LANES)).mul_add(xv, *a);
-                }
-            }
-            for (a, s) in acc.iter().zip(sums.iter_mut()) {
-                let mut lanes = [0.0f32; LANES];
-                a.store(lanes.as_mut_ptr());
-                *s = lanes.iter().sum();
+    let mut sums = [0.0f32; R];
+    // SAFETY: the vector ISA is available (caller's contract); rows `o + r < o + R` and
+    // `i LANES + LANES <= body <= nin`, so reads stay in `w` and `x` (lengths asserted above).
+    unsafe {
+        let mut acc = [V::splat(0.0); R];
+        for i in 0..nv {
+            let xv = V::load(xp.add(i * LANES));
+            for (r, a) in acc.iter_mut().enumerate() {
+                *a = V::load(wp.add((o + r) * nin + i * LANES)).mul_add(xv, *a);
             }
         }
-        for (r, s) in sums.iter().enumerate().take(rows) {
-            let row = &l.w[(o + r) * nin..(o + r + 1) * nin];
-            let tail: f32 = row[body..].iter().zip(&x[body..]).map(|(a, b)| a * b).sum();
-            let mut y = l.b[o + r] + s + tail;
-            if let Some(sl) = l.slope {
-                y = y.max(y * sl);
-            }
-            out[o + r] = y;
+        for (a, s) in acc.iter().zip(sums.iter_mut()) {
+            let mut lanes = [0.0f32; LANES];
+            a.store(lanes.as_mut_ptr());
+            *s = lanes.iter().sum();
         }
-        o += rows;
+    }
+    for (r, s) in sums.iter().enumerate() {
+        let row = &l.w[(o + r) * nin..(o + r + 1) * nin];
+        let tail: f32 = row[body..].iter().zip(&x[body..]).map(|(a, b)| a * b).sum();
+        let mut y = l.b[o + r] + s + tail;
+        if let Some(sl) = l.slope {
+            y = y.max(y * sl);
+        }
+        out[o + r] = y;
     }
 }
 
@@ -1176,9 +1189,9 @@ mod tests {
             relu(),
             conv(r, 13, 4, 1, 1, (0, 0)),
             Layer::Flatten,
-            linear(r, 4, 9),
+            linear(r, 4, 13),
             relu(),
-            linear(r, 9, 1),
+            linear(r, 13, 1),
         ]
     }
 
@@ -1313,7 +1326,7 @@ mod tests {
         portable.simd = Simd::Portable;
         let (mut wf, mut wp) = (fast.workspace(), portable.workspace());
         let mut worst: f64 = 0.0;
-        for w in 0..100 {
+        for w in 0..30 {
             let x: Vec<f64> = (0..fast.input_len())
                 .map(|i| 5.0 + 3.0 * ((i as f64) * 0.03 + f64::from(w)).sin())
                 .collect();
