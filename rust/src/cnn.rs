@@ -474,7 +474,8 @@ impl Cnn {
             #[cfg(target_arch = "x86_64")]
             // SAFETY: `Simd::detect` picked AVX2 only after checking that this CPU has AVX2 and FMA.
             Simd::Avx2Fma => unsafe { run_avx2(&self.plan, ws) },
-            Simd::Portable => run_plan::<Portable>(&self.plan, ws),
+            // SAFETY: the portable vector type needs no instruction-set extension.
+            Simd::Portable => unsafe { run_plan::<Portable>(&self.plan, ws) },
         };
         Ok(f64::from(y) * self.out_std + self.out_mean)
     }
@@ -814,15 +815,19 @@ mod avx2 {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn run_avx2(plan: &[Op], ws: &mut Workspace) -> f32 {
-    run_plan::<avx2::Avx2>(plan, ws)
+    // SAFETY: the caller guarantees AVX2 and FMA, the instruction set of `Avx2`.
+    unsafe { run_plan::<avx2::Avx2>(plan, ws) }
 }
 
 /// Run the plan on the normalised input in `ws.a`; returns the (normalised) output.
 ///
-/// Every kernel checks the lengths it relies on, so this is safe for `Portable`; for other vector
-/// types the caller must ensure the CPU has their instruction set (see [`Vector`]).
+/// Every kernel checks the lengths it relies on.
+///
+/// # Safety
+///
+/// The CPU must have the instruction set of `V` (none for `Portable`; see [`Vector`]).
 #[inline(always)]
-fn run_plan<V: Vector>(plan: &[Op], ws: &mut Workspace) -> f32 {
+unsafe fn run_plan<V: Vector>(plan: &[Op], ws: &mut Workspace) -> f32 {
     let (mut src, mut dst) = (&mut ws.a, &mut ws.b);
     let scratch = &mut ws.c;
     let mut n = 0usize; // values in `src` (channels x length)
@@ -830,12 +835,15 @@ fn run_plan<V: Vector>(plan: &[Op], ws: &mut Workspace) -> f32 {
     for op in plan {
         match op {
             Op::Conv(c) => {
-                conv::<V>(
-                    c,
-                    &src[..c.cin * c.len],
-                    scratch,
-                    &mut dst[..c.cout * c.out_len],
-                );
+                // SAFETY: the instruction set of `V` is available (this function's contract).
+                unsafe {
+                    conv::<V>(
+                        c,
+                        &src[..c.cin * c.len],
+                        scratch,
+                        &mut dst[..c.cout * c.out_len],
+                    );
+                }
                 len = c.out_len;
                 n = c.cout * len;
                 std::mem::swap(&mut src, &mut dst);
@@ -864,7 +872,8 @@ fn run_plan<V: Vector>(plan: &[Op], ws: &mut Workspace) -> f32 {
             }
             Op::Flatten => len = n,
             Op::Linear(l) => {
-                linear::<V>(l, &src[..l.nin], &mut dst[..l.nout]);
+                // SAFETY: the instruction set of `V` is available (this function's contract).
+                unsafe { linear::<V>(l, &src[..l.nin], &mut dst[..l.nout]) };
                 len = l.nout;
                 n = len;
                 std::mem::swap(&mut src, &mut dst);
@@ -877,8 +886,12 @@ fn run_plan<V: Vector>(plan: &[Op], ws: &mut Workspace) -> f32 {
 /// Convolution: copy the input zero-padded into `scratch` as `phases` rows per channel
 /// (`phase[ci][r][m] = x_padded[ci][m phases + r]`, so every tap reads a contiguous run), then
 /// run the register-blocked kernel on each block of output channels.
+///
+/// # Safety
+///
+/// The CPU must have the instruction set of `V`.
 #[inline(always)]
-fn conv<V: Vector>(c: &ConvPlan, x: &[f32], scratch: &mut [f32], out: &mut [f32]) {
+unsafe fn conv<V: Vector>(c: &ConvPlan, x: &[f32], scratch: &mut [f32], out: &mut [f32]) {
     let (s, plen) = (c.phases, c.plen);
     for (xrow, rows) in x
         .chunks_exact(c.len)
@@ -915,13 +928,14 @@ fn conv<V: Vector>(c: &ConvPlan, x: &[f32], scratch: &mut [f32], out: &mut [f32]
             bl.co0,
             c.pool,
         );
+        // SAFETY (every arm): the instruction set of `V` is available (this function's contract).
         match (bl.co, bl.nv) {
-            (1, 4) => conv_block::<V, 1, 4>(args),
-            (2, 4) => conv_block::<V, 2, 4>(args),
-            (3, 3) => conv_block::<V, 3, 3>(args),
-            (4, 3) => conv_block::<V, 4, 3>(args),
-            (5, 2) => conv_block::<V, 5, 2>(args),
-            (6, 2) => conv_block::<V, 6, 2>(args),
+            (1, 4) => unsafe { conv_block::<V, 1, 4>(args) },
+            (2, 4) => unsafe { conv_block::<V, 2, 4>(args) },
+            (3, 3) => unsafe { conv_block::<V, 3, 3>(args) },
+            (4, 3) => unsafe { conv_block::<V, 4, 3>(args) },
+            (5, 2) => unsafe { conv_block::<V, 5, 2>(args) },
+            (6, 2) => unsafe { conv_block::<V, 6, 2>(args) },
             _ => unreachable!("blocks hold 1 to {MAX_BLOCK_CO} channels"),
         }
     }
@@ -936,7 +950,8 @@ fn split_phases<const S: usize>(x: &[f32], rows: &mut [f32], pad_l: usize, plen:
     // Padded chunks m_lo .. m_hi lie wholly inside the input: a straight S-way deinterleave.
     let m_lo = pad_l.div_ceil(S);
     let m_hi = ((len + pad_l) / S).max(m_lo);
-    let (i_lo, i_hi) = (m_lo * S - pad_l, (m_hi * S - pad_l).min(len));
+    let i_lo = (m_lo * S - pad_l).min(len);
+    let i_hi = (m_hi * S - pad_l).clamp(i_lo, len);
     if S == 1 {
         rows[pad_l..pad_l + len].copy_from_slice(x);
         return;
@@ -953,7 +968,7 @@ fn split_phases<const S: usize>(x: &[f32], rows: &mut [f32], pad_l: usize, plen:
     let mut rest = rows;
     for row in &mut split {
         let (head, tail) = std::mem::take(&mut rest).split_at_mut(plen);
-        *row = &mut head[m_lo..m_hi];
+        *row = &mut head[m_lo..m_lo + (i_hi - i_lo) / S];
         rest = tail;
     }
     for (m, chunk) in x[i_lo..i_hi].chunks_exact(S).enumerate() {
@@ -979,8 +994,12 @@ type BlockArgs<'a> = (
 /// `CO x NV` accumulators start at the bias and take every tap (input channel and kernel index)
 /// in order; with pooling this is done for each pooling offset and the maximum kept; then the
 /// fused LeakyReLU and one store.
+///
+/// # Safety
+///
+/// The CPU must have the instruction set of `V`; all memory accesses are checked here.
 #[inline(always)]
-fn conv_block<V: Vector, const CO: usize, const NV: usize>(
+unsafe fn conv_block<V: Vector, const CO: usize, const NV: usize>(
     (xs, taps, w, bias, slope, out, out_len, co0, pool): BlockArgs<'_>,
 ) {
     let tw = NV * LANES;
@@ -1060,27 +1079,43 @@ fn conv_block<V: Vector, const CO: usize, const NV: usize>(
 }
 
 /// Fully connected layer: eight (then four, then one) rows at a time share each input vector load.
+///
+/// # Safety
+///
+/// The CPU must have the instruction set of `V`.
 #[inline(always)]
-fn linear<V: Vector>(l: &LinearPlan, x: &[f32], out: &mut [f32]) {
+unsafe fn linear<V: Vector>(l: &LinearPlan, x: &[f32], out: &mut [f32]) {
     assert!(x.len() == l.nin && l.w.len() == l.nin * l.nout && out.len() == l.nout);
     let mut o = 0;
     while o + 8 <= l.nout {
-        linear_rows::<V, 8>(l, x, out, o);
+        // SAFETY: the instruction set of `V` is available (this function's contract).
+        unsafe { linear_rows::<V, 8>(l, x, out, o) };
         o += 8;
     }
     if o + 4 <= l.nout {
-        linear_rows::<V, 4>(l, x, out, o);
+        // SAFETY: the instruction set of `V` is available (this function's contract).
+        unsafe { linear_rows::<V, 4>(l, x, out, o) };
         o += 4;
     }
     while o < l.nout {
-        linear_rows::<V, 1>(l, x, out, o);
+        // SAFETY: the instruction set of `V` is available (this function's contract).
+        unsafe { linear_rows::<V, 1>(l, x, out, o) };
         o += 1;
     }
 }
 
 /// Rows `o .. o + R` of a fully connected layer.
+///
+/// # Safety
+///
+/// The CPU must have the instruction set of `V`; all memory accesses are checked here.
 #[inline(always)]
-fn linear_rows<V: Vector, const R: usize>(l: &LinearPlan, x: &[f32], out: &mut [f32], o: usize) {
+unsafe fn linear_rows<V: Vector, const R: usize>(
+    l: &LinearPlan,
+    x: &[f32],
+    out: &mut [f32],
+    o: usize,
+) {
     let nin = l.nin;
     let nv = nin / LANES;
     let body = nv * LANES;
@@ -1272,7 +1307,7 @@ mod tests {
     fn kernels_match_reference_on_every_block_shape() {
         let mut r = Lcg(3);
         let layers = layers(&mut r);
-        let (plan, scratch) = super::build_plan(&layers, 203);
+        let (plan, _) = super::build_plan(&layers, 203);
         let phases: Vec<(usize, usize, bool)> = plan
             .iter()
             .filter_map(|op| match op {
@@ -1289,6 +1324,24 @@ mod tests {
         ];
         assert_eq!(phases, [&fused[..], &[(1, 1, false)]].concat());
         assert_eq!(plan.len(), 6 + 4 + 1); // 6 conv, pool, relu, flatten, 2 linear
+        check(&layers, 203, &mut r);
+    }
+
+    #[test]
+    fn kernels_handle_padding_wider_than_input() {
+        let mut r = Lcg(5);
+        let layers = vec![
+            conv(&mut r, 1, 2, 8, 4, (5, 3)),
+            conv(&mut r, 2, 3, 4, 1, (3, 3)),
+            Layer::Flatten,
+            linear(&mut r, 3 * 4, 1),
+        ];
+        check(&layers, 2, &mut r);
+    }
+
+    /// Both kernel sets against the reference on random inputs of length `len`.
+    fn check(layers: &[Layer], len: usize, r: &mut Lcg) {
+        let (plan, scratch) = super::build_plan(layers, len);
         let mut ws = Workspace {
             a: vec![0.0; 4096],
             b: vec![0.0; 4096],
@@ -1299,15 +1352,16 @@ mod tests {
             simds.push(Simd::detect());
         }
         for _ in 0..20 {
-            let x: Vec<f32> = (0..203).map(|_| r.next()).collect();
-            let want = reference(&layers, &x);
+            let x: Vec<f32> = (0..len).map(|_| r.next()).collect();
+            let want = reference(layers, &x);
             for &simd in &simds {
-                ws.a[..203].copy_from_slice(&x);
+                ws.a[..len].copy_from_slice(&x);
                 let got = match simd {
                     #[cfg(target_arch = "x86_64")]
                     // SAFETY: `Simd::detect` returned AVX2 only where the CPU has AVX2 and FMA.
                     Simd::Avx2Fma => unsafe { super::run_avx2(&plan, &mut ws) },
-                    Simd::Portable => super::run_plan::<super::Portable>(&plan, &mut ws),
+                    // SAFETY: the portable vector type needs no instruction-set extension.
+                    Simd::Portable => unsafe { super::run_plan::<super::Portable>(&plan, &mut ws) },
                 };
                 let err = (f64::from(got) - want).abs();
                 assert!(err < 1e-5 * (1.0 + want.abs()), "{simd:?}: {got} vs {want}");
