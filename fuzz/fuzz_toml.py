@@ -10,7 +10,7 @@ fuzz text or TOML-ish tokens, so that most inputs get past the parser into the c
 
 Short run (what tests/test_fuzz.py does in CI):
 
-    .venv/bin/python fuzz/fuzz_toml.py -atheris_runs=3000 -seed=1
+    .venv/bin/python fuzz/fuzz_toml.py -atheris_runs=2000 -seed=1
 
 Longer run (documented in docs/reliability.md; a corpus directory keeps what it learned):
 

@@ -491,12 +491,19 @@ ROWS: list[Row] = [
         F,
         F,
     ),
-    ("input_std zero", meta("input_std", "0.0"), ["input_std", "> 0"], ["input_std", "0.0", "> 0"], F, F),
+    (
+        "input_std zero",
+        meta("input_std", "0.0"),
+        ["input_std", "> 0"],
+        ["input_std", "0.0", "0 < value"],
+        F,
+        F,
+    ),
     (
         "output_std negative",
         meta("output_std", "-2.0"),
         ["output_std", "> 0"],
-        ["output_std", "-2.0", "> 0"],
+        ["output_std", "-2.0", "0 < value"],
         F,
         F,
     ),
@@ -573,6 +580,12 @@ def _huge_conv() -> Path:
     return path
 
 
+def _meta_file(key: str, value: str) -> Path:
+    path = DIR / f"meta-{key}.safetensors"
+    path.write_bytes(build(meta(key, value)))
+    return path
+
+
 def _extra_tensor() -> Path:
     path = DIR / "extra.safetensors"
     path.write_bytes(build(lambda h, b: join({**h, "layers.9.weight": h["layers.1.bias"]}, b)))
@@ -613,6 +626,19 @@ def cases() -> list[Case]:
             lambda: export.NumpyCnn.load(_huge_conv()),
             FormatError,
             ["huge-conv", "kernel = 1000000000000"],
+        ),
+        # Finite but absurd scales: the Rust loader accepts them and its float32 forward gives NaN.
+        (
+            "numpy: output_std 1e308",
+            lambda: export.NumpyCnn.load(_meta_file("output_std", "1e308")),
+            FormatError,
+            ["output_std", "1e+308", "0 < value <= 1e6"],
+        ),
+        (
+            "load_estimator: input_mean -1e300",
+            lambda: export.load_estimator(_meta_file("input_mean", "-1e300")),
+            FormatError,
+            ["input_mean", "-1e+300", "|value| <= 1e6"],
         ),
         # The Rust loader ignores tensors the architecture does not use (their bytes are not hashed).
         (

@@ -258,11 +258,11 @@ class NumpyCnn:
         except ValueError as e:
             raise _bad(path, f"unreadable metadata ({e})") from None
         for key, v in norm.items():
-            if not np.isfinite(v) or (key.endswith("_std") and v <= 0):
-                raise _bad(
-                    path,
-                    f"metadata {key!r} is {v} (allowed: finite{', > 0' if key.endswith('_std') else ''})",
-                )
+            # Flow is a few L/min and preload tens of mmHg; far beyond, the float32 forward overflows.
+            std = key.endswith("_std")
+            if not (np.isfinite(v) and (0 < v <= 1e6 if std else abs(v) <= 1e6)):
+                allowed = "finite, 0 < value <= 1e6" if std else "finite, |value| <= 1e6"
+                raise _bad(path, f"metadata {key!r} is {v} (allowed: {allowed})")
         if not 16 <= length <= 100_000:
             raise _bad(path, f"metadata 'input_length' is {length} (allowed: 16 <= input_length <= 100000)")
         if not isinstance(arch, list) or not all(isinstance(layer, dict) for layer in arch):
