@@ -237,7 +237,7 @@ def print_table(meta: dict[str, Any], rows: list[dict[str, Any]], markdown: bool
     )
     if markdown:
         print("| " + " | ".join(head) + " |")
-        print("|" + "---|" * len(head))
+        print("|---|---|" + "--:|" * (len(head) - 2))
         for b in body:
             print("| " + " | ".join(b) + " |")
     else:

@@ -52,9 +52,20 @@ def scripts(quick: bool) -> dict[str, list[str]]:
     }
 
 
+def cpu_model() -> str:
+    """The CPU's model name (Linux), else the platform's processor or machine."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def measure(quick: bool, peers: bool) -> dict[str, Any]:
     results: dict[str, Any] = {
-        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs",
+        "machine": f"{cpu_model()}, {os.cpu_count()} CPUs, {platform.system()}",
         "platform": platform.platform(),
         "python": platform.python_version(),
         "quick": quick,
