@@ -111,10 +111,17 @@ def test_instant_faults_fall_back_within_one_beat(
     assert len(runs) == CI_PATIENTS * 6
     for r in runs:
         assert r["fallback_t"] is not None, r  # every run fell back
-        assert r["early_fallbacks"] == 0
         assert r["latency_beats"] in (0, 1), (r["patient_id"], r["scenario"], r["latency_beats"])
         assert 0.0 <= r["latency_s"] < 2.0
-        assert r["modes"][0]["mode"] == "fallback" and r["modes"][0]["cause"]
+        if r["in_fallback_at_onset"]:  # an earlier cause: already at the constant speed
+            assert r["latency_s"] == 0.0 and r["early_fallbacks"] > 0
+        else:
+            first = next(m for m in r["modes"] if m["t"] >= r["fallback_t"])
+            assert first["mode"] == "fallback" and first["t"] == r["fallback_t"] and first["cause"]
+            # The supervisor acts on the first faulty value it sees (the next control update); a
+            # frozen flow signal is faulty once it has been flat for flow_stuck_s.
+            limit = SupervisorConfig().flow_stuck_s if fault == "flow_stuck" else 0.0
+            assert 0.0 <= r["reaction_s"] <= limit + 1e-9, r["reaction_s"]
     assert doc["summary"][fault]["within_bound"] is True
 
 

@@ -444,9 +444,15 @@ def reduce_fault_run(
     period = float(dur[near].mean()) if near.any() else math.nan
     early = [m for m in log if m["mode"] == "fallback" and m["t"] < onset]
     after = [m for m in log if m["mode"] == "fallback" and m["t"] >= onset]
-    t_fb = after[0]["t"] if after else math.nan
+    before = [m for m in log if m["t"] < onset]
     seen = float(res.get("fault_seen_t", math.nan))
     start = seen if latency_from == "effect" else onset
+    already = bool(before) and before[-1]["mode"] == "fallback"
+    if already:  # in fallback (an earlier cause) when the fault came: latency 0
+        t_fb, cause = start, f"already in fallback ({before[-1]['cause']})"
+    else:
+        t_fb = after[0]["t"] if after else math.nan
+        cause = after[0]["cause"] if after else ""
     # Time in fallback after the onset, from the mode log.
     in_fb, mode, since = 0.0, "control", onset
     for m in log:
@@ -476,7 +482,9 @@ def reduce_fault_run(
         "latency_beats": _beats_between(t_b, start, t_fb),
         "latency_periods": (t_fb - start) / period,
         "latency_onset_beats": _beats_between(t_b, onset, t_fb),
-        "fallback_cause": after[0]["cause"] if after else "",
+        "fallback_cause": cause,
+        "in_fallback_at_onset": already,
+        "reaction_s": math.nan if already else t_fb - seen,
         "early_fallbacks": len(early),
         "mode_changes": len(log),
         "modes": "; ".join(f"{m['t']:.3f} s {m['mode']} ({m['cause']})" for m in log),
@@ -786,6 +794,13 @@ def summarise(
             "latency_beats_max": float(found.max()) if len(found) else math.nan,
             "within_bound": within,
             "early_fallbacks": int(ok["early_fallbacks"].sum()) if len(ok) else 0,
+            "runs_in_fallback_at_onset": int(ok["in_fallback_at_onset"].sum()) if len(ok) else 0,
+            "reaction_s_max": float(np.nanmax(ok["reaction_s"]))
+            if len(ok) and ok["reaction_s"].notna().any()
+            else math.nan,
+            "runs_over_bound": int((found > bound).sum() + (len(ok) - len(found)))
+            if bound is not None
+            else 0,
             "fallback_after_onset_s_mean": float(ok["fallback_after_onset_s"].mean())
             if len(ok)
             else math.nan,
@@ -879,6 +894,26 @@ def _markdown(c: Campaign) -> str:
             f"{bound_s} | {_fmt(r['suction_s'], 1)} ({_fmt(r['base_suction_s'], 1)}) | "
             f"{_fmt(r['congestion_s'], 1)} ({_fmt(r['base_congestion_s'], 1)}) | "
             f"{r['runs_worse_suction']}/{r['runs_worse_congestion']} | {_fmt(r['no_worse'])} |"
+        )
+    lines += [
+        "",
+        "Detection: runs over the latency bound, runs already in fallback (an earlier cause) at the "
+        "onset (latency 0), and the supervisor's own reaction: seconds from the first faulty value the "
+        "loop saw to the fallback (max).",
+        "",
+        "| fault | bound (beats) | runs over bound | in fallback at onset | reaction max (s) |",
+        "|---|---|---|---|---|",
+    ]
+    for name, r in c.summary.iterrows():
+        if (
+            name == "all"
+            or r["bound_beats"] is None
+            or (isinstance(r["bound_beats"], float) and math.isnan(r["bound_beats"]))
+        ):
+            continue
+        lines.append(
+            f"| {name} | {r['bound_beats']:g} | {r['runs_over_bound']} | {r['runs_in_fallback_at_onset']} | "
+            f"{_fmt(r['reaction_s_max'], 3)} |"
         )
     lines += [
         "",
