@@ -4,6 +4,7 @@ allowed (patients, simulate, scenarios, protocols, controllers, cohorts, windows
 from __future__ import annotations
 
 import math
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -22,12 +23,12 @@ from lvadcore.export import NumpyCnn
 from lvadcore.generate import generate
 from lvadcore.metrics import agreement
 from lvadcore.protocol import Protocol
-from lvadcore.windows import Windows, WindowSettings, extract
+from lvadcore.windows import Windows, WindowSettings, extract, load_cohort
 from tiny_cnn import write_tiny_cnn
 
 SPECS = _core.parameter_table()
 N = len(SPECS)
-TINY = write_tiny_cnn(Path(__import__("tempfile").mkdtemp(prefix="lvad-bad-")) / "tiny.safetensors")
+TINY = write_tiny_cnn(Path(tempfile.mkdtemp(prefix="lvad-bad-")) / "tiny.safetensors")
 
 
 def g(x: float) -> str:
@@ -554,7 +555,7 @@ WINDOW_CASES: list[Case] = [
     ),
     (
         "load_cohort missing dir",
-        lambda: __import__("lvadcore.windows").windows.load_cohort("/nonexistent/x"),
+        lambda: load_cohort("/nonexistent/x"),
         FormatError,
         ["/nonexistent/x", "runs.parquet"],
     ),
@@ -694,7 +695,9 @@ def test_bad_api_input(call: Callable[[], object], error: type, needles: list[st
 
 
 def test_generate_refusals_write_nothing() -> None:
-    """The refused generate calls above fail before creating their output directory."""
+    """The refused generate calls fail before creating their output directory."""
+    for case_id, call, error, needles in GENERATE_CASES:
+        assert not outcome(call, error, needles), case_id
     assert not list(Path(TINY).parent.glob("gen-*"))
 
 

@@ -6,6 +6,7 @@ flow one way only, and closed-loop speed stays within 1800-4000 rpm from pump-on
 
 from __future__ import annotations
 
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +38,7 @@ TABLE1 = table1_names()
 VOLUME_TOL = 1e-6
 #: Round-off allowed below zero in a valve flow, L/min.
 FLOW_TOL = 1e-9
-MODEL = str(write_tiny_cnn(Path(__import__("tempfile").mkdtemp(prefix="lvad-prop-")) / "tiny.safetensors"))
+MODEL = str(write_tiny_cnn(Path(tempfile.mkdtemp(prefix="lvad-prop-")) / "tiny.safetensors"))
 
 
 def _patient(factors: list[float]) -> list[float] | None:
