@@ -7,6 +7,8 @@ Two models, both from the `default` preset's parameters (`--preset`):
 - **full**: lvadcore's model as it is (septum, pericardium, EDPVR exponentials, P_thor). Peers:
   lvadcore RK4 at 5 ms (refined by the core to its stability bound) and 1 ms; solve_ivp RK45 and
   LSODA. Reference: lvadcore at dt = 1/32 ms.
+- **pump 2600**: the full model with the HVAD at 2600 rpm from t = 0 (lvadcore and solve_ivp LSODA;
+  svZeroDSolver has no pump block). Reference: lvadcore at dt = 1/32 ms.
 - **loop**: what svZeroDSolver can hold (no septum, no pericardium, P_thor = 0, one rest volume per
   chamber; `peerlib.svzerod_model` documents each item). Peers: svZeroDSolver at 5 ms and 1 ms;
   lvadcore on `peer_params` (a near-rigid septum). References: solve_ivp DOP853 at rtol 1e-10 with
@@ -47,14 +49,17 @@ from lvadcore import _core
 NAMES = [r["name"] for r in _core.parameter_table()]
 # Requested steps; the core refines each to an integer fraction of 5 ms inside RK4's stability bound.
 OUR_DT = (5e-3, 0.5e-3, 0.25e-3)
+PUMP_RPM = 2600.0
 
 
-def lvadcore_run(values: dict[str, float], duration: float, dt: float) -> Callable[[], dict[str, Any]]:
+def lvadcore_run(
+    values: dict[str, float], duration: float, dt: float, speed: float = 0.0
+) -> Callable[[], dict[str, Any]]:
     patient = lvadcore.Patient.from_preset("default", **{k: values[k] for k in NAMES})
 
     def go() -> dict[str, Any]:
         t0 = time.perf_counter()
-        r = lvadcore.simulate(patient, 0, duration, dt=dt)
+        r = lvadcore.simulate(patient, speed, duration, dt=dt)
         out: dict[str, Any] = {c: r[c] for c in ("p_lv", "p_ao", "q_av", "q_mt", "q_p")}
         out.update(wall_s=time.perf_counter() - t0, h=r.h, steps=round(duration / r.h))
         return out
@@ -134,6 +139,24 @@ def main() -> None:
             f"solve_ivp {method} rtol=atol={tol:g}",
             lambda m=method, t=tol: simulate_ivp(values, duration, method=m, rtol=t, atol=t),
             ref_full,
+            repeats,
+            kind="solve_ivp",
+        )
+
+    # --- full model with the pump on (no svZeroDSolver block for it) ---------------------------
+    pump = f"pump {PUMP_RPM:g}"
+    log(f"reference: lvadcore dt 1/32 ms, {duration:g} s ({pump} rpm)")
+    ref_pump = lvadcore_run(values, duration, 1 / 32e3, PUMP_RPM)()
+    for dt in OUR_DT:
+        fn = lvadcore_run(values, duration, dt, PUMP_RPM)
+        h = fn()["h"]
+        add(pump, our_label(dt, h), fn, ref_pump, repeats, kind="lvadcore")
+    for method, tol in [("LSODA", 1e-4), ("LSODA", 1e-6)]:
+        add(
+            pump,
+            f"solve_ivp {method} rtol=atol={tol:g}",
+            lambda m=method, t=tol: simulate_ivp(values, duration, method=m, rtol=t, atol=t, speed=PUMP_RPM),
+            ref_pump,
             repeats,
             kind="solve_ivp",
         )
