@@ -248,7 +248,7 @@ def print_table(meta: dict[str, Any], rows: list[dict[str, Any]], markdown: bool
                 f"{r['median_ms']:.1f}",
                 f"{r['min_ms']:.1f}",
                 f"{r['max_ms']:.1f}",
-                *[f"{r[k]:.2g}" for k in ERROR_KEYS],
+                *[f"{r[k]:.2g}" if k in r else "-" for k in ERROR_KEYS],
                 ratio,
             ]
         )
@@ -280,6 +280,13 @@ def print_table(meta: dict[str, Any], rows: list[dict[str, Any]], markdown: bool
         "peer/ours: peer median / median of the fastest lvadcore run that is at least as accurate in every "
         "error column"
     )
+    fair = [r for r in rows if r.get("equal_accuracy")]
+    parts = [f"{r['peer']} {r['ratio']:.0f}x" for r in fair if r["kind"] == "svzerod"]
+    for model in dict.fromkeys(r["model"] for r in fair if r["kind"] == "solve_ivp"):
+        ratios = [r["ratio"] for r in fair if r["kind"] == "solve_ivp" and r["model"] == model]
+        parts.append(f"solve_ivp ({model}) {min(ratios):.0f}-{max(ratios):.0f}x")
+    if parts:
+        print("lvadcore is faster, at equal or better accuracy, than: " + "; ".join(parts))
 
 
 if __name__ == "__main__":
