@@ -4,6 +4,7 @@ end-to-end run learns (validation RMSE well below the label SD) in well under a 
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 from pathlib import Path
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch loads OpenMP (see lvadcore.model)
@@ -98,6 +99,20 @@ def test_tiny_end_to_end_training_learns(cohort: Windows) -> None:
     assert m["rmse"] < 0.5 * sd
     assert m["r"] > 0.9
     np.testing.assert_allclose(agreement(result.predicted[va], cohort.y[va])["rmse"], m["rmse"])
+
+
+def test_bf16_training_is_deterministic(cohort: Windows) -> None:
+    """The bf16 autocast option: same seed, same weights, and not the fp32 weights."""
+    cfg = TrainConfig(iterations=4, batch_size=32, seed=5, threads=2, precision="bf16")
+    a = fit(cohort.x, cohort.y, config=cfg).model
+    b = fit(cohort.x, cohort.y, config=cfg).model
+    assert state_digest(a) == state_digest(b)
+    assert state_digest(a) != state_digest(
+        fit(cohort.x, cohort.y, config=replace(cfg, precision="fp32")).model
+    )
+    with pytest.raises(InvalidValueError, match="precision") as e:
+        TrainConfig(precision="fp16")
+    assert e.value.field == "precision"
 
 
 def test_predict_matches_forward(cohort: Windows) -> None:

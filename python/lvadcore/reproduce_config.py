@@ -9,7 +9,7 @@ Sections and keys (the defaults are `--quick`'s; `--full` uses the paper's sizes
     [protocol]      t_pump_on, t_control, t_scenario, t_end (s), co_range, map_range, target, grid_step
     [windows]       length (samples of pump flow at 200 Hz fed to the CNN)
     [network]       fc, slope, dropout, batch_norm (`lvadcore.model.CnnConfig`; the convolutions are Fig. 3's)
-    [training]      iterations, batch_size, lr, lr_schedule, seed
+    [training]      iterations, batch_size, lr, lr_schedule, seed, precision
     [cv]            mode ("random": the paper's split of runs; "patient": split of patients), folds
     [controller]    law, update, u_scale and [controller.settings] (`lvadcore.control.ControllerConfig`)
 
@@ -190,6 +190,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "lr": Key(real(0.0, 1.0, lo_open=True), "learning rate"),
         "lr_schedule": Key(choice("constant", "cosine"), "learning-rate schedule"),
         "seed": Key(integer(0), "seed of folds, initialisation, batches and dropout"),
+        "precision": Key(
+            choice("fp32", "bf16"), "training arithmetic: fp32, or bf16 autocast (about 2x faster)"
+        ),
     },
     "cv": {
         "mode": Key(
@@ -239,7 +242,14 @@ FULL: dict[str, dict[str, Any]] = {
     },
     "windows": {"length": 600},
     "network": {"fc": [100, 20], "slope": 0.01, "dropout": 0.2, "batch_norm": True},
-    "training": {"iterations": 1000, "batch_size": 1102, "lr": 1e-3, "lr_schedule": "constant", "seed": 0},
+    "training": {
+        "iterations": 1000,
+        "batch_size": 1102,
+        "lr": 1e-3,
+        "lr_schedule": "constant",
+        "seed": 0,
+        "precision": "fp32",
+    },
     "cv": {"mode": "random", "folds": 10},
     "controller": {
         "law": "ffdl",

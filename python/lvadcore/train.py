@@ -52,6 +52,10 @@ class TrainConfig:
     # Augmentation: white Gaussian noise of this SD (L/min) added to every training batch, drawn from
     # its own generator seeded with `seed`, so the batch order is the same with and without it. 0: off.
     noise_sd: float = 0.0
+    # Arithmetic of the training forward pass: "fp32", or "bf16" (torch CPU autocast: convolutions and
+    # matrix products in bfloat16 with float32 weights, optimiser and loss; about 2x faster on CPUs
+    # with AVX-512 BF16 or AMX). Inference (export, Rust) is always float32.
+    precision: str = "fp32"
 
     def __post_init__(self) -> None:
         for name in ("iterations", "batch_size", "threads"):
@@ -70,6 +74,13 @@ class TrainConfig:
                 value=repr(self.lr_schedule),
                 allowed="constant, cosine",
             )
+        if self.precision not in PRECISIONS:
+            raise InvalidValueError(
+                f"invalid value for 'precision': {self.precision!r} (allowed: {', '.join(PRECISIONS)})",
+                field="precision",
+                value=repr(self.precision),
+                allowed=", ".join(PRECISIONS),
+            )
         if not (math.isfinite(self.noise_sd) and 0.0 <= self.noise_sd <= 10.0):
             raise InvalidValueError(
                 f"invalid value for 'noise_sd': {self.noise_sd!r} (allowed: finite, 0 <= SD <= 10 L/min)",
@@ -84,6 +95,10 @@ class TrainConfig:
                 value=repr(self.lr),
                 allowed="finite, > 0",
             )
+
+
+#: Training arithmetic choices of `TrainConfig.precision`.
+PRECISIONS = ("fp32", "bf16")
 
 
 @dataclass
@@ -150,7 +165,9 @@ def fit(
         xb = xs[idx]
         if cfg.noise_sd > 0:
             xb = xb + cfg.noise_sd * torch.randn(xb.shape, generator=noise_gen)
-        loss = loss_fn(model.forward_normalised(xb), y_norm[idx])
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.precision == "bf16"):
+            out = model.forward_normalised(xb)
+        loss = loss_fn(out.float(), y_norm[idx])
         loss.backward()
         opt.step()
         losses[it] = float(loss.detach())

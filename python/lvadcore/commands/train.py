@@ -41,6 +41,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="SD",
         help="add white noise of this SD (L/min) to every training batch (0: off)",
     )
+    parser.add_argument(
+        "--precision",
+        default="fp32",
+        choices=["fp32", "bf16"],
+        help="training arithmetic: fp32 (default) or bf16 autocast (about 2x faster on AVX-512/AMX CPUs)",
+    )
     parser.add_argument("--threads", type=int, default=2, help="torch threads (2)")
     parser.add_argument(
         "--t-pump-on",
@@ -110,6 +116,7 @@ def run(args: argparse.Namespace) -> int:
         threads=args.threads,
         lr_schedule=args.lr_schedule,
         noise_sd=args.augment_noise,
+        precision=args.precision,
     )
     settings = WindowSettings(t_pump_on=args.t_pump_on)
     t0 = time.perf_counter()
