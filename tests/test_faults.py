@@ -368,3 +368,41 @@ def test_controller_job_carries_supervisor_and_impairments() -> None:
     assert speed[-1] == pytest.approx(tuned)  # back at the tuned constant speed
     clean = _core.run_job(job | {"kind": "closed_loop", "controller": controller_job(ControllerConfig())})
     assert mode_log(clean["modes"]) == [] and math.isnan(clean["fault_seen_t"])
+
+
+def test_a_failing_run_is_reported_and_the_rest_complete(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import lvadcore.batch
+    from lvadcore.errors import SimulationError
+
+    real = lvadcore.batch.stream
+    calls = []
+
+    def flaky(jobs: list[dict[str, Any]], threads: int | None, bar: Any = None) -> Any:
+        calls.append(len(jobs))
+        for i, res, err in real(jobs, threads, bar):
+            if len(calls) == 2 and i == 2:  # the second faulted run of the closed-loop batch
+                yield i, None, SimulationError("non-finite state at t = 61 s", "t", "61", "finite")
+            else:
+                yield i, res, err
+
+    monkeypatch.setattr(lvadcore.batch, "stream", flaky)
+    p = Protocol(kind="paper", t_pump_on=10.0, t_control=25.0, t_scenario=30.0, t_end=45.0)
+    camp = run_campaign(
+        1,
+        faults="none,estimate_nan",
+        scenarios="falling_svr",
+        protocol=p,
+        onset=35.0,
+        out=tmp_path,
+        progress=False,
+    )
+    assert calls == [1, 3]  # one tuning, then the baseline and two faulted runs
+    assert camp.failures == {"0/falling_svr/estimate_nan": "non-finite state at t = 61 s"}
+    assert list(camp.runs["status"]) == ["ok", "failed"]
+    assert camp.summary.loc["estimate_nan", "failed"] == 1 and camp.summary.loc["all", "runs_ok"] == 1
+    assert camp.passed["no_failed_runs"] is False
+    assert "0/falling_svr/estimate_nan" in (tmp_path / "report.md").read_text(encoding="utf-8")
+    doc = json.loads((tmp_path / "faults.json").read_text(encoding="utf-8"))
+    assert doc["failures"] == camp.failures

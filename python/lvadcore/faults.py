@@ -758,7 +758,7 @@ def summarise(
         elif bound is None:
             within = None
         else:
-            within = bool(len(found) == len(ok) and (found <= bound).all())
+            within = bool(len(ok) > 0 and len(found) == len(ok) and (found <= bound).all())
         total = {c: float(compared[c].sum()) if len(compared) else 0.0 for c in _BASE_COLS}
         base = {c: float(compared[f"base_{c}"].sum()) if len(compared) else 0.0 for c in _BASE_COLS}
         # Runs whose target preload itself lies between the thresholds (a controller holding a target
