@@ -37,7 +37,9 @@ pub enum Layer {
         stride: usize,
         pad_l: usize,
         pad_r: usize,
-        /// Length of each phase row of the padded input (see `conv1d`).
+        /// Length of each of the `stride` phase rows of the padded input (`x_padded[m stride + r]`
+        /// at row r, column m). Descriptive: inference uses its own packed layout, which also
+        /// fuses the pooling and leaves room for whole-vector reads.
         plen: usize,
         /// Offset into the phase rows of tap (ci, j): `(ci s + j mod s) plen + j div s`.
         taps: Vec<usize>,
@@ -1150,7 +1152,8 @@ unsafe fn linear_rows<V: Vector, const R: usize>(
     }
 }
 
-/// Length of each phase row of the padded input: enough for every tap of every output.
+/// Length of each phase row of the padded input: enough for every tap of every output
+/// (`Layer::Conv1d::plen`).
 fn padded_phase_len(len: usize, pad_l: usize, k: usize, stride: usize, out_len: usize) -> usize {
     let need = (out_len - 1) * stride + k; // last padded index read, plus one
     need.max(len + pad_l).div_ceil(stride)
