@@ -140,6 +140,9 @@ def document(fdp: atheris.FuzzedDataProvider) -> bytes:
 
 
 def TestOneInput(data: bytes) -> None:  # the name atheris looks for
+    STATS["inputs"] += 1
+    if STATS["inputs"] % 20000 == 0:  # libFuzzer's -max_total_time exits without atexit handlers
+        _report()
     fdp = atheris.FuzzedDataProvider(data)
     which = fdp.ConsumeIntInRange(0, len(LOADERS) - 1)
     PATH.write_bytes(document(fdp))

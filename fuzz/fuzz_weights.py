@@ -174,13 +174,13 @@ def set_field(fdp: atheris.FuzzedDataProvider, header: dict[str, Any]) -> None:
     else:
         try:
             arch = json.loads(header["__metadata__"]["architecture"])
-            layer = arch[fdp.ConsumeIntInRange(0, len(arch) - 1)]
-        except (KeyError, TypeError, ValueError, IndexError):  # an earlier edit broke it: start again
-            arch = json.loads(json.dumps(ARCH))
-            layer = arch[0]
+        except (KeyError, TypeError, ValueError):
+            arch = None
+        if not (isinstance(arch, list) and arch and all(isinstance(x, dict) for x in arch)):
+            arch = json.loads(json.dumps(ARCH))  # an earlier edit broke it: start again
+        layer = arch[fdp.ConsumeIntInRange(0, len(arch) - 1)]
         key = fdp.PickValueInList(["type", "in", "out", "kernel", "stride", "pad_left", "pad_right", "slope"])
-        if isinstance(layer, dict):
-            layer[key] = value
+        layer[key] = value
         header["__metadata__"]["architecture"] = json.dumps(arch)
 
 
@@ -233,6 +233,9 @@ def attempt(name: str, load: Any) -> Any:
 
 
 def TestOneInput(data: bytes) -> None:  # the name atheris looks for
+    STATS["inputs"] += 1
+    if STATS["inputs"] % 20000 == 0:  # libFuzzer's -max_total_time exits without atexit handlers
+        _report()
     fdp = atheris.FuzzedDataProvider(data)
     raw = model_file(fdp)
     PATH.write_bytes(raw)

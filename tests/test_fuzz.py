@@ -45,9 +45,10 @@ def test_harness_runs_clean(runs: dict[str, tuple[int, str, Path]], name: str) -
     assert code == 0, tail
     assert f"Done {RUNS} " in text, tail
     assert not list(art.glob("crash-*")) and not list(art.glob("oom-*")), tail
-    line = next(x for x in text.splitlines() if "outcomes: " in x).split("outcomes: ", 1)[1]
+    line = [x for x in text.splitlines() if "outcomes: " in x][-1].split("outcomes: ", 1)[1]
     outcomes = {k: int(v) for k, v in (item.rsplit(" ", 1) for item in line.split(", "))}
-    assert sum(outcomes.values()) >= RUNS, tail
+    assert outcomes.pop("inputs") >= RUNS, tail
+    assert sum(outcomes.values()) >= RUNS, tail  # every input got an answer from each loader it met
     # Both kinds of answer were reached: files that load and files refused with a typed error.
     assert any(k.endswith("loaded") for k in outcomes), outcomes
     assert any(k.endswith("Error") for k in outcomes), outcomes
