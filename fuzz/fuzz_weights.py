@@ -33,6 +33,7 @@ Longer run (documented in docs/reliability.md):
 from __future__ import annotations
 
 import atexit
+import copy
 import hashlib
 import json
 import math
@@ -155,7 +156,7 @@ def pack(header: object, body: bytes) -> bytes:
 
 def set_field(fdp: atheris.FuzzedDataProvider, header: dict[str, Any]) -> None:
     """One field of the header, the metadata or an architecture layer set to a palette value."""
-    value = fdp.PickValueInList(list(PALETTE))
+    value = copy.deepcopy(fdp.PickValueInList(list(PALETTE)))  # never share a list between fields
     where = fdp.ConsumeIntInRange(0, 2)
     if where == 0:
         name = fdp.PickValueInList(sorted(SHAPES))
