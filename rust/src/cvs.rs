@@ -115,6 +115,74 @@ pub fn activation(p: &Params, tau: f64, t_c: f64) -> (f64, f64) {
     (e_v, e_a)
 }
 
+/// Constants of the right-hand side that depend only on the parameters: the reciprocals of the
+/// resistances, inertances and cycle length, and the activation timing. Computed once per parameter
+/// set (`Coef::new`), so a right-hand-side call divides only in the septum Newton step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Coef {
+    inv_r_mt: f64,
+    inv_r_av: f64,
+    inv_r_tc: f64,
+    inv_r_pv: f64,
+    inv_r_la: f64,
+    inv_r_sa: f64,
+    inv_r_sv: f64,
+    inv_r_ra: f64,
+    inv_l_ao: f64,
+    inv_l_pa: f64,
+    inv_l_pump: f64,
+    inv_t_c: f64,
+    /// Systole length T_sys and pi / T_sys.
+    t_sys: f64,
+    w_sys: f64,
+    /// Atrial pulse start (T_c - T_a) and pi / T_a.
+    a0: f64,
+    w_a: f64,
+}
+
+impl Coef {
+    #[must_use]
+    pub fn new(p: &Params) -> Self {
+        let t_sys = p.t_sys0 - p.k_sys / p.t_c;
+        Coef {
+            inv_r_mt: 1.0 / p.r_mt,
+            inv_r_av: 1.0 / p.r_av,
+            inv_r_tc: 1.0 / p.r_tc,
+            inv_r_pv: 1.0 / p.r_pv,
+            inv_r_la: 1.0 / p.r_la,
+            inv_r_sa: 1.0 / p.r_sa,
+            inv_r_sv: 1.0 / p.r_sv,
+            inv_r_ra: 1.0 / p.r_ra,
+            inv_l_ao: 1.0 / p.l_ao,
+            inv_l_pa: 1.0 / p.l_pa,
+            inv_l_pump: 1.0 / pump::branch_inertance(p),
+            inv_t_c: 1.0 / p.t_c,
+            t_sys,
+            w_sys: std::f64::consts::PI / t_sys,
+            a0: p.t_c - p.t_a,
+            w_a: std::f64::consts::PI / p.t_a,
+        }
+    }
+
+    /// `activation` with the precomputed timing.
+    #[inline]
+    fn activation(&self, tau: f64) -> (f64, f64) {
+        let e_v = if tau < self.t_sys {
+            let s = (self.w_sys * tau).sin();
+            s * s
+        } else {
+            0.0
+        };
+        let e_a = if tau >= self.a0 {
+            let s = (self.w_a * (tau - self.a0)).sin();
+            s * s
+        } else {
+            0.0
+        };
+        (e_v, e_a)
+    }
+}
+
 /// Chamber wall pressure and its volume derivative, given `x = exp(lambda (v - v0))`.
 #[inline]
 fn wall_x(e: f64, e_es: f64, vd: f64, p0: f64, lambda: f64, v: f64, x: f64) -> (f64, f64) {
@@ -276,7 +344,8 @@ impl Cvs {
                 let ge = (p.e_es_spt * (vs - p.vd_spt) - p.p0_spt * (xs - 1.0))
                     - (p.e_es_lvf * (v_lv - vs - p.vd_lvf) - p.p0_lvf * (xl - 1.0))
                     + (p.e_es_rvf * (v_rv + vs - p.vd_rvf) - p.p0_rvf * (xr - 1.0));
-                self.sens = [v_lv, v_rv, e_v, dpl / dg, dpr / dg, ge / dg];
+                let inv_dg = 1.0 / dg;
+                self.sens = [v_lv, v_rv, e_v, dpl * inv_dg, dpr * inv_dg, ge * inv_dg];
                 // The cache keeps the exponentials at vs, where they are exact to round-off.
                 self.cache[C_SPT] = ExpCache {
                     z: p.lambda_spt * (vs - p.v0_spt),
@@ -309,6 +378,19 @@ impl Cvs {
         u: &Inputs,
         dx: &mut [f64; N_STATE],
     ) -> Derived {
+        self.rhs_with(p, &Coef::new(p), x, u, dx)
+    }
+
+    /// `rhs` with the parameter constants `c = Coef::new(p)` computed by the caller.
+    #[inline]
+    pub fn rhs_with(
+        &mut self,
+        p: &Params,
+        c: &Coef,
+        x: &[f64; N_STATE],
+        u: &Inputs,
+        dx: &mut [f64; N_STATE],
+    ) -> Derived {
         use ix::{
             PHASE, Q_AO, Q_P, Q_PA, V_AO, V_LA, V_LV, V_PA, V_PU, V_RA, V_RV, V_SA, V_SV, V_VC,
         };
@@ -316,7 +398,7 @@ impl Cvs {
         let phi = x[PHASE];
         // The phase is >= 0, so truncation is floor (and cheaper than `f64::floor` on baseline x86-64).
         let tau = (phi - trunc_nonneg(phi)) * t_c;
-        let (e_v, e_a) = activation(p, tau, t_c);
+        let (e_v, e_a) = c.activation(tau);
 
         self.calls += 1;
         if self.calls >= EXP_REFRESH {
@@ -342,19 +424,20 @@ impl Cvs {
         let p_pa = p.e_pa * (x[V_PA] - p.vu_pa) + p.p_thor;
         let p_pu = p.e_pu * (x[V_PU] - p.vu_pu) + p.p_thor;
 
-        let q_mt = ((p_la - p_lv) / p.r_mt).max(0.0);
-        let q_av = ((p_lv - p_ao) / p.r_av).max(0.0);
-        let q_tc = ((p_ra - p_rv) / p.r_tc).max(0.0);
-        let q_pv = ((p_rv - p_pa) / p.r_pv).max(0.0);
-        let q_la_in = (p_pu - p_la) / p.r_la;
-        let q_sa = (p_sa - p_sv) / p.r_sa;
-        let q_sv = (p_sv - p_vc) / p.r_sv;
-        let q_ra_in = (p_vc - p_ra) / p.r_ra;
+        let q_mt = ((p_la - p_lv) * c.inv_r_mt).max(0.0);
+        let q_av = ((p_lv - p_ao) * c.inv_r_av).max(0.0);
+        let q_tc = ((p_ra - p_rv) * c.inv_r_tc).max(0.0);
+        let q_pv = ((p_rv - p_pa) * c.inv_r_pv).max(0.0);
+        let q_la_in = (p_pu - p_la) * c.inv_r_la;
+        let q_sa = (p_sa - p_sv) * c.inv_r_sa;
+        let q_sv = (p_sv - p_vc) * c.inv_r_sv;
+        let q_ra_in = (p_vc - p_ra) * c.inv_r_ra;
         let q_ao = x[Q_AO];
         let q_pa = x[Q_PA];
 
         let (q_p, dq_p, r_suc) = if u.pump_on {
-            let (dq, r) = pump::branch_derivative(p, p_lv, p_ao, x[Q_P], u.speed_rpm);
+            let (dq, r) =
+                pump::branch_derivative_inv(p, c.inv_l_pump, p_lv, p_ao, x[Q_P], u.speed_rpm);
             (x[Q_P], dq, r)
         } else {
             (0.0, 0.0, pump::suction_resistance(p, p_lv))
@@ -371,10 +454,10 @@ impl Cvs {
         dx[V_RV] = q_tc - q_pv + ext[V_RV];
         dx[V_PA] = q_pv - q_pa + ext[V_PA];
         dx[V_PU] = q_pa - q_la_in + ext[V_PU];
-        dx[Q_AO] = (p_ao - p_sa - p.r_ao * q_ao) / p.l_ao;
-        dx[Q_PA] = (p_pa - p_pu - p.r_pa * q_pa) / p.l_pa;
+        dx[Q_AO] = (p_ao - p_sa - p.r_ao * q_ao) * c.inv_l_ao;
+        dx[Q_PA] = (p_pa - p_pu - p.r_pa * q_pa) * c.inv_l_pa;
         dx[Q_P] = dq_p;
-        dx[PHASE] = 1.0 / t_c;
+        dx[PHASE] = c.inv_t_c;
 
         Derived {
             p_la,

@@ -50,8 +50,22 @@ pub fn branch_inertance(p: &Params) -> f64 {
 #[inline]
 #[must_use]
 pub fn branch_derivative(p: &Params, p_lv: f64, p_ao: f64, q: f64, w: f64) -> (f64, f64) {
+    branch_derivative_inv(p, 1.0 / branch_inertance(p), p_lv, p_ao, q, w)
+}
+
+/// `branch_derivative` given `inv_l = 1 / branch_inertance(p)`.
+#[inline]
+#[must_use]
+pub fn branch_derivative_inv(
+    p: &Params,
+    inv_l: f64,
+    p_lv: f64,
+    p_ao: f64,
+    q: f64,
+    w: f64,
+) -> (f64, f64) {
     let r_suc = suction_resistance(p, p_lv);
-    let dq = (p_lv - p_ao + head(p, q, w) - (p.r_in + p.r_out + r_suc) * q) / branch_inertance(p);
+    let dq = (p_lv - p_ao + head(p, q, w) - (p.r_in + p.r_out + r_suc) * q) * inv_l;
     (dq, r_suc)
 }
 

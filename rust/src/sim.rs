@@ -8,7 +8,7 @@
 //! suction cap), evaluated before and after every scheduled change.
 
 use crate::beats::{Beat, BeatTracker, ML_S_TO_L_MIN};
-use crate::cvs::{self, ix, Cvs, Derived, Inputs, N_STATE};
+use crate::cvs::{self, ix, Coef, Cvs, Derived, Inputs, N_STATE};
 use crate::error::{Error, Result};
 use crate::integrator::{stable_step, Scheme, System};
 use crate::params::Params;
@@ -196,16 +196,18 @@ pub struct SimOutput {
 struct Plant<'a> {
     cvs: &'a mut Cvs,
     t0: f64,
-    h: f64,
     p: [Params; 3],
+    /// `Coef::new` of each stage's parameter set.
+    c: [Coef; 3],
     u: [Inputs; 3],
+    inv_h: f64,
     evals: u64,
 }
 
 impl Plant<'_> {
     #[inline]
     fn stage(&self, t: f64) -> usize {
-        let s = (t - self.t0) / self.h;
+        let s = (t - self.t0) * self.inv_h;
         if s < 0.25 {
             0
         } else if s < 0.75 {
@@ -219,7 +221,7 @@ impl Plant<'_> {
     fn eval(&mut self, t: f64, x: &[f64; N_STATE], dx: &mut [f64; N_STATE]) -> Derived {
         let k = self.stage(t);
         self.evals += 1;
-        self.cvs.rhs(&self.p[k], x, &self.u[k], dx)
+        self.cvs.rhs_with(&self.p[k], &self.c[k], x, &self.u[k], dx)
     }
 }
 
@@ -313,9 +315,10 @@ pub fn simulate_from(
     let mut plant = Plant {
         cvs: &mut cvs_model,
         t0: t_start,
-        h,
         p: [p_cur; 3],
+        c: [Coef::new(&p_cur); 3],
         u: [u_cur; 3],
+        inv_h: 1.0 / h,
         evals: 0,
     };
     let mut prev: Option<(f64, f64, f64, f64)> = None; // (t, phase, p_lv, v_lv) at the previous step
@@ -339,6 +342,9 @@ pub fn simulate_from(
                 plant.u[0].ext_inflow = plant.u[2].ext_inflow;
                 schedule.params_at(params, t + 0.5 * h, &mut plant.p[1]);
                 schedule.params_at(params, t + h, &mut plant.p[2]);
+                plant.c[0] = plant.c[2];
+                plant.c[1] = Coef::new(&plant.p[1]);
+                plant.c[2] = Coef::new(&plant.p[2]);
                 schedule.inflow_at(t + 0.5 * h, &mut plant.u[1].ext_inflow);
                 schedule.inflow_at(t + h, &mut plant.u[2].ext_inflow);
             }

@@ -282,7 +282,7 @@ fn warm_started_cached_rhs_matches_a_cold_start() {
             let mut f = |_t: f64, s: &[f64; N_STATE], d: &mut [f64; N_STATE]| {
                 warm.rhs(&p, s, &u, d);
             };
-            Scheme::Rk4.step(&mut f, i as f64 * h, &mut x, h);
+            Scheme::Rk4.step(&mut f, f64::from(i) * h, &mut x, h);
             if !u.pump_on {
                 x[lvadcore::cvs::ix::Q_P] = 0.0;
             }
