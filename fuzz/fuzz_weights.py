@@ -241,6 +241,8 @@ def TestOneInput(data: bytes) -> None:  # the name atheris looks for
     raw = model_file(fdp)
     PATH.write_bytes(raw)
     numpy_model = attempt("numpy", lambda: export.NumpyCnn.load(PATH))
+    if numpy_model is not None:
+        numpy_model.predict(WINDOW)  # a file the loader accepts must run (any exception is a finding)
     attempt("load_rust", lambda: export.load_rust(PATH))
     if claims_huge_layer(raw) and not RAW_RUST:
         STATS["rust skipped (known abort class)"] += 1

@@ -436,6 +436,14 @@ ROWS: list[Row] = [
     ),
     ("no flatten", arch(lambda a: a.pop(3)), ["architecture[3]", "flatten first"], ["linear entry 3"], F, F),
     (
+        "pool after flatten",
+        arch(lambda a: a.insert(4, {"type": "maxpool1d", "kernel": 1, "stride": 1})),
+        ["architecture[4]", "maxpool1d does not fit"],
+        ["maxpool1d entry 4 follows flatten"],
+        F,
+        F,
+    ),
+    (
         "slope above one",
         arch(lambda a: a[1].update(slope=2.0)),
         ["architecture[1].slope", "2", "0 <= slope < 1"],

@@ -392,6 +392,8 @@ def _check_shapes(path: str | Path, arch: list[dict[str, Any]], tensors: dict[st
                 flat = layer["out"]
             i += 1
         elif kind == "maxpool1d":
+            if flat is not None:
+                raise _bad(path, f"maxpool1d entry {k} follows flatten (allowed: pooling before flatten)")
             n = (n - layer["kernel"]) // layer["stride"] + 1
         elif kind == "flatten":
             flat = channels * n
