@@ -203,13 +203,17 @@ def _plain(v: Any) -> Any:
 
 
 def read_run_attrs(path: Path) -> dict[str, Any] | None:
-    """The attributes of a complete run file, or None when it is missing or does not open cleanly."""
-    import h5netcdf
+    """The attributes of a complete run file, or None when it is missing or does not open cleanly.
+
+    Read with h5py directly (the netCDF bookkeeping attribute `_NCProperties` left out, as h5netcdf
+    does): opening with h5netcdf scans every dimension scale, ~9x slower per file, which dominated
+    rebuilding the tables of a 2400-run cohort."""
+    import h5py
 
     try:
-        with h5netcdf.File(path, "r") as f:
-            attrs = {k: _plain(v) for k, v in f.attrs.items()}
-            if attrs.get("complete") != 1 or any(w not in f.variables for w in WAVEFORMS):
+        with h5py.File(path, "r") as f:
+            attrs = {k: _plain(v) for k, v in f.attrs.items() if k != "_NCProperties"}
+            if attrs.get("complete") != 1 or any(w not in f for w in WAVEFORMS):
                 return None
             return attrs
     except (OSError, ValueError, KeyError):
@@ -217,10 +221,10 @@ def read_run_attrs(path: Path) -> dict[str, Any] | None:
 
 
 def read_run_beats(path: Path) -> dict[str, NDArray[np.float64]]:
-    import h5netcdf
+    import h5py
 
-    with h5netcdf.File(path, "r") as f:
-        return {col: np.asarray(f.variables[col][...], dtype=np.float64) for col, _ in beat_specs()}
+    with h5py.File(path, "r") as f:
+        return {col: np.asarray(f[col][...], dtype=np.float64) for col, _ in beat_specs()}
 
 
 # -- tables ----------------------------------------------------------------------------------------
