@@ -582,7 +582,7 @@ def build(edit: Edit) -> bytes:
 
 
 def _huge_conv() -> Path:
-    """A conv1d whose kernel and padding claim 10^12 samples: Rust allocates from them (see below)."""
+    """A conv1d whose kernel and padding claim 10^12 samples (refused before any allocation)."""
     path = DIR / "huge-conv.safetensors"
     path.write_bytes(build(arch(lambda a: a[0].update(kernel=10**12, pad_left=10**12))))
     return path
@@ -700,17 +700,17 @@ def test_failed_model_write_keeps_the_old_file(monkeypatch: pytest.MonkeyPatch) 
     export.NumpyCnn.load(target)
 
 
-@pytest.mark.xfail(strict=True, reason="cnn.rs builds conv taps from the header before checking them")
 def test_rust_loader_survives_a_huge_conv_header() -> None:
     """`_core.CnnModel` on a header claiming a 10^12-tap kernel: a typed error, not an abort.
 
-    Today the Rust loader allocates cin x kernel entries before checking the tensors and the process
-    aborts (out of memory); `export.load_rust` validates with the numpy loader first, so the Python
-    API is safe. This flips to XPASS (and fails, strict) once cnn.rs bounds the layer sizes first.
+    The Rust loader bounds every layer field (<= 10^6) and every buffer it would allocate (<= 2^24
+    values) before allocating; it once built the tap table first and the process aborted.
     """
     code = (
         "import sys\nfrom lvadcore import _core, errors\n"
-        "try:\n    _core.CnnModel(sys.argv[1])\nexcept errors.FormatError:\n    sys.exit(0)\nsys.exit(3)\n"
+        "try:\n    _core.CnnModel(sys.argv[1])\n"
+        "except (errors.FormatError, errors.InvalidValueError) as e:\n"
+        "    sys.exit(0 if 'architecture[0]' in str(e) else 4)\nsys.exit(3)\n"
     )
     proc = subprocess.run(
         [sys.executable, "-c", code, str(_huge_conv())], capture_output=True, timeout=60, check=False

@@ -107,17 +107,38 @@ fn meta_f64(meta: &HashMap<String, String>, key: &str) -> Result<f64> {
     Ok(v)
 }
 
+/// Largest layer field (channels, kernel, stride, padding, features) a file may declare, and the
+/// largest buffer (activations, taps, scratch) a layer may need, in values. Checked before anything is
+/// allocated, so a crafted header cannot make the loader reserve memory it does not have.
+const LAYER_FIELD_MAX: u64 = 1_000_000;
+const LAYER_VALUES_MAX: usize = 1 << 24;
+
 fn as_usize(layer: &Value, key: &str, i: usize) -> Result<usize> {
-    layer
+    let name = format!("architecture[{i}].{key}");
+    let v = layer
         .get(key)
         .and_then(Value::as_u64)
-        .map(|v| v as usize)
-        .ok_or_else(|| {
-            fmt_err(
-                &format!("architecture[{i}].{key}"),
-                "missing or not a non-negative integer",
-            )
-        })
+        .ok_or_else(|| fmt_err(&name, "missing or not a non-negative integer"))?;
+    if v > LAYER_FIELD_MAX {
+        #[allow(clippy::cast_precision_loss)]
+        return Err(Error::invalid(
+            name,
+            v as f64,
+            format!("an integer 0 <= value <= {LAYER_FIELD_MAX}"),
+        ));
+    }
+    usize::try_from(v).map_err(|_| fmt_err(&name, "does not fit this platform"))
+}
+
+/// Refuse a layer whose buffer of `n` values would exceed `LAYER_VALUES_MAX`.
+fn check_values(i: usize, what: &str, n: usize) -> Result<()> {
+    if n > LAYER_VALUES_MAX {
+        return Err(fmt_err(
+            &format!("architecture[{i}]"),
+            format!("{what} of {n} values (allowed: at most {LAYER_VALUES_MAX})"),
+        ));
+    }
+    Ok(())
 }
 
 struct Tensors<'a> {
@@ -300,7 +321,14 @@ impl Cnn {
                         ));
                     }
                     let out_len = (padded - k) / stride + 1;
+                    check_values(i, "kernel taps", cin * k)?;
+                    check_values(i, "output", cout * out_len)?;
                     let plen = padded_phase_len(len, pad_l, k, stride, out_len);
+                    check_values(
+                        i,
+                        "padded input",
+                        cin.saturating_mul(stride).saturating_mul(plen),
+                    )?;
                     max_scratch = max_scratch.max(cin * stride * plen);
                     let taps: Vec<usize> = (0..cin * k)
                         .map(|c| ((c / k) * stride + (c % k) % stride) * plen + (c % k) / stride)

@@ -221,6 +221,32 @@ impl Schedule {
     /// Parameters at time `t` (base values with every change applied in time order).
     pub fn params_at(&self, base: &Params, t: f64, out: &mut Params) {
         *out = *base;
+        self.apply_changes(t, out);
+    }
+
+    /// `params_at` for an `out` that already equals `base` in every parameter this schedule does
+    /// not change (any earlier result of `params_at` or `refresh_params` for the same base): only the
+    /// changed parameters are rewritten, instead of copying the whole set.
+    pub fn refresh_params(&self, base: &Params, t: f64, out: &mut Params) {
+        for c in &self.changes {
+            if let (Some(slot), Some(v)) = (out.slot_mut(c.param), base.slot(c.param)) {
+                *slot = v;
+            }
+        }
+        self.apply_changes(t, out);
+    }
+
+    /// Copy the changed parameters of `from` into `to` (both results of `params_at` or
+    /// `refresh_params` for the same base), which then equals `from`.
+    pub fn copy_changed(&self, from: &Params, to: &mut Params) {
+        for c in &self.changes {
+            if let (Some(slot), Some(v)) = (to.slot_mut(c.param), from.slot(c.param)) {
+                *slot = v;
+            }
+        }
+    }
+
+    fn apply_changes(&self, t: f64, out: &mut Params) {
         for c in &self.changes {
             if t < c.t0 - T_EPS {
                 break;

@@ -338,10 +338,13 @@ pub fn simulate_from(
             plant.t0 = t;
             if timed {
                 // Stage parameter sets at t, t + h/2 and t + h (the last becomes the next step's first).
-                plant.p[0] = plant.p[2];
+                // All three sets equal `params` outside the scheduled parameters (they start as
+                // copies of one `params_at`), so only those are rewritten.
+                let [p0, _, p2] = &mut plant.p;
+                schedule.copy_changed(p2, p0);
                 plant.u[0].ext_inflow = plant.u[2].ext_inflow;
-                schedule.params_at(params, t + 0.5 * h, &mut plant.p[1]);
-                schedule.params_at(params, t + h, &mut plant.p[2]);
+                schedule.refresh_params(params, t + 0.5 * h, &mut plant.p[1]);
+                schedule.refresh_params(params, t + h, &mut plant.p[2]);
                 plant.c[0] = plant.c[2];
                 plant.c[1] = Coef::new(&plant.p[1]);
                 plant.c[2] = Coef::new(&plant.p[2]);
