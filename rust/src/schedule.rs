@@ -321,6 +321,20 @@ impl Schedule {
     pub fn has_shifts(&self) -> bool {
         !self.shifts.is_empty()
     }
+
+    /// The time from which `params_at` no longer changes: the last step change's time, or infinity
+    /// when a first-order change is scheduled (it approaches its target without reaching it);
+    /// minus infinity without changes.
+    #[must_use]
+    pub fn params_settled_at(&self) -> f64 {
+        self.changes
+            .iter()
+            .map(|c| match c.profile {
+                Profile::Step => c.t0,
+                Profile::FirstOrder { .. } => f64::INFINITY,
+            })
+            .fold(f64::NEG_INFINITY, f64::max)
+    }
 }
 
 #[cfg(test)]

@@ -306,6 +306,8 @@ pub fn simulate_from(
     let mut cvs_model = Cvs::default();
     let mut k1 = [0.0; N_STATE];
     let timed = !schedule.is_empty();
+    // From one step past the last step change on, the stage parameter sets no longer change.
+    let settled = schedule.params_settled_at() + 2.0 * cfg.dt.max(1e-3);
     let mut p_cur = *params;
     let mut u_cur = Inputs::pump(0.0);
     if timed {
@@ -338,16 +340,18 @@ pub fn simulate_from(
             plant.t0 = t;
             if timed {
                 // Stage parameter sets at t, t + h/2 and t + h (the last becomes the next step's first).
-                // All three sets equal `params` outside the scheduled parameters (they start as
-                // copies of one `params_at`), so only those are rewritten.
-                let [p0, _, p2] = &mut plant.p;
-                schedule.copy_changed(p2, p0);
+                // All three equal `params` outside the scheduled parameters (they start as copies of
+                // one `params_at`), so only those are rewritten; once settled, none change.
+                if t <= settled {
+                    let [p0, _, p2] = &mut plant.p;
+                    schedule.copy_changed(p2, p0);
+                    schedule.refresh_params(params, t + 0.5 * h, &mut plant.p[1]);
+                    schedule.refresh_params(params, t + h, &mut plant.p[2]);
+                    plant.c[0] = plant.c[2];
+                    plant.c[1] = Coef::new(&plant.p[1]);
+                    plant.c[2] = Coef::new(&plant.p[2]);
+                }
                 plant.u[0].ext_inflow = plant.u[2].ext_inflow;
-                schedule.refresh_params(params, t + 0.5 * h, &mut plant.p[1]);
-                schedule.refresh_params(params, t + h, &mut plant.p[2]);
-                plant.c[0] = plant.c[2];
-                plant.c[1] = Coef::new(&plant.p[1]);
-                plant.c[2] = Coef::new(&plant.p[2]);
                 schedule.inflow_at(t + 0.5 * h, &mut plant.u[1].ext_inflow);
                 schedule.inflow_at(t + h, &mut plant.u[2].ext_inflow);
             }

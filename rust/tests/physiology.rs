@@ -207,6 +207,36 @@ fn scheduled_changes_take_effect() {
 }
 
 #[test]
+fn settled_schedules_skip_no_change() {
+    // After its last step change the driver stops refreshing the stage parameter sets; a first-order
+    // change that keeps its parameter where it is (factor 1) forces the refresh at every step, and
+    // the two runs must agree exactly.
+    let p = Preset::Default.params();
+    let mut steps = Schedule::new();
+    steps
+        .add_change("r_sa", 20.0, Target::Factor(0.6), Profile::Step)
+        .unwrap();
+    steps
+        .add_change("e_es_lvf", 30.0, Target::Factor(1.2), Profile::Step)
+        .unwrap();
+    let mut refreshed = steps.clone();
+    refreshed
+        .add_change(
+            "r_ao",
+            25.0,
+            Target::Factor(1.0),
+            Profile::FirstOrder { tau: 5.0 },
+        )
+        .unwrap();
+    assert!(steps.params_settled_at() == 30.0);
+    assert!(refreshed.params_settled_at().is_infinite());
+    let a = run(&p, &steps, vec![(0.0, 2600.0)], 45.0);
+    let b = run(&p, &refreshed, vec![(0.0, 2600.0)], 45.0);
+    assert_eq!(a.channels, b.channels);
+    assert_eq!(a.final_state, b.final_state);
+}
+
+#[test]
 fn stiff_schedules_refine_the_step() {
     // Rising PVR to 500 dyn*s/cm^5 makes R_pa/L_pa ~ 4900 1/s: the step must shrink below 1 ms.
     let p = Preset::Default.params();
