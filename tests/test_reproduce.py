@@ -174,3 +174,18 @@ def test_cli_errors(tmp_path: Path) -> None:
     bad.write_text("[cv]\nfolds = 1\n")
     assert main(["reproduce", "--config", str(bad), "--out", str(tmp_path / "o")]) == 2
     assert not (tmp_path / "o").exists()
+
+
+def test_packaged_model_tables_are_current() -> None:
+    """The report's assumptions for installations without the source tree come from a packaged copy
+    of docs/model.md's tables; it must match the document (scripts/sync_model_tables.py)."""
+    from lvadcore.reproduce_report import PACKAGED_TABLES, model_tables, packaged_tables_text
+
+    doc = model_tables(
+        (Path(__file__).resolve().parents[1] / "docs" / "model.md").read_text(encoding="utf-8")
+    )
+    assert set(doc) == {"assumptions", "calibration"}
+    assert PACKAGED_TABLES.read_text(encoding="utf-8") == packaged_tables_text(doc), (
+        "run python scripts/sync_model_tables.py"
+    )
+    assert model_tables(PACKAGED_TABLES.read_text(encoding="utf-8")) == doc

@@ -266,12 +266,13 @@ def figures(cfg: Any, root: Path) -> list[Figure]:
 # ----------------------------------------------------------------------------- document and output
 
 
-def model_docs() -> dict[str, str]:
-    """The Assumptions table and the calibration-changes table of docs/model.md (source tree only)."""
-    path = Path(__file__).resolve().parents[2] / "docs" / "model.md"
-    if not path.is_file():
-        return {}
-    text = path.read_text(encoding="utf-8")
+#: The packaged copy of docs/model.md's two tables, for installations without the source tree
+#: (`python scripts/sync_model_tables.py` writes it; tests/test_reproduce.py checks it is current).
+PACKAGED_TABLES = Path(__file__).resolve().parent / "data" / "model_tables.md"
+
+
+def model_tables(text: str) -> dict[str, str]:
+    """The Assumptions table and the calibration-changes table of a docs/model.md text."""
     out = {}
     m = re.search(r"^## Assumptions.*?\n(\|.*?)(?:\n\n|\Z)", text, flags=re.S | re.M)
     if m:
@@ -280,6 +281,25 @@ def model_docs() -> dict[str, str]:
     if m:
         out["calibration"] = m.group(1).strip()
     return out
+
+
+def packaged_tables_text(tables: dict[str, str]) -> str:
+    """The text of `PACKAGED_TABLES` for the tables of `model_tables`."""
+    return (
+        "<!-- Generated from docs/model.md by scripts/sync_model_tables.py; do not edit. -->\n\n"
+        "## Assumptions\n\n" + tables.get("assumptions", "") + "\n\n" + tables.get("calibration", "") + "\n"
+    )
+
+
+def model_docs() -> dict[str, str]:
+    """docs/model.md's assumptions and calibration tables: from the source tree when there is one,
+    else from the copy shipped in the package."""
+    path = Path(__file__).resolve().parents[2] / "docs" / "model.md"
+    if path.is_file():
+        return model_tables(path.read_text(encoding="utf-8"))
+    if PACKAGED_TABLES.is_file():
+        return model_tables(PACKAGED_TABLES.read_text(encoding="utf-8"))
+    return {}
 
 
 def versions() -> dict[str, str]:
