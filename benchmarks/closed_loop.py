@@ -9,13 +9,14 @@ Prints figures only; never asserts on time.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
 import time
 from pathlib import Path
 from typing import Any
+
+from bench_json import emit
 
 import lvadcore
 from lvadcore import _core
@@ -93,13 +94,8 @@ def main() -> None:
         "t_end_s": proto.t_end,
         "load": os.getloadavg()[0],
     }
-    if args.json:
-        text = json.dumps({"meta": info, "rows": rows}, indent=1)
-        if args.json == "-":
-            print(text)
-            return
-        with open(args.json, "w") as f:
-            f.write(text)
+    if emit(args.json, {"meta": info, "rows": rows}):
+        return
     print(
         f"lvadcore {info['lvadcore']}, {info['machine']}, python {info['python']}, one core (run_job in this "
         f"thread), load {info['load']:.1f}"

@@ -7,13 +7,13 @@ model on real pump-flow windows, median of >= 5 repeats of 2000 windows. Prints 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import time
 from importlib import resources
 
 import numpy as np
+from bench_json import emit
 
 from lvadcore import _core
 
@@ -45,13 +45,8 @@ def main() -> None:
         "input_length": model.input_length,
         "load": os.getloadavg()[0],
     }
-    if args.json:
-        text = json.dumps(row, indent=1)
-        if args.json == "-":
-            print(text)
-            return
-        with open(args.json, "w") as f:
-            f.write(text)
+    if emit(args.json, row):
+        return
     print(
         f"Rust CNN inference ({model.input_length} samples, default model): median {row['median_us']:.1f} us "
         f"per window (min {row['min_us']:.1f}, max {row['max_us']:.1f}) over {len(windows)} windows x "

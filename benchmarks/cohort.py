@@ -12,11 +12,12 @@ projection from it assumes the cores are otherwise idle.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import tempfile
 import time
+
+from bench_json import emit
 
 from lvadcore import scenarios as sc
 from lvadcore.cohort import make_cohort
@@ -61,13 +62,8 @@ def main() -> None:
             }
         )
     out = {"rows": rows, "cpus": os.cpu_count(), "load": os.getloadavg()[0], "full_runs": FULL}
-    if args.json:
-        text = json.dumps(out, indent=1)
-        if args.json == "-":
-            print(text)
-            return
-        with open(args.json, "w") as f:
-            f.write(text)
+    if emit(args.json, out):
+        return
     print(
         f"cohort benchmark: {n_pat} patients x 6 scenarios x {len(speeds)} speeds, 120 s runs, "
         f"x {args.repeats}; cpus={os.cpu_count()}, load {out['load']:.1f}"

@@ -7,11 +7,12 @@ step (issue 2 target: <= 100 ms on one core). Prints figures only; never asserts
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
 import time
+
+from bench_json import emit
 
 import lvadcore
 from lvadcore import _core
@@ -61,13 +62,8 @@ def main() -> None:
         "python": platform.python_version(),
         "load": os.getloadavg()[0],
     }
-    if args.json:
-        text = json.dumps({"meta": meta, "rows": rows}, indent=1)
-        if args.json == "-":
-            print(text)
-            return
-        with open(args.json, "w") as f:
-            f.write(text)
+    if emit(args.json, {"meta": meta, "rows": rows}):
+        return
     print(
         f"lvadcore {meta['lvadcore']}, default step {_core.DEFAULT_DT * 1e3:g} ms, {meta['machine']}, "
         f"python {meta['python']}, load {meta['load']:.1f}"

@@ -12,7 +12,6 @@ run are counted on the nominal patient's training-protocol runs at the paper's f
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
@@ -21,6 +20,7 @@ import time
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import numpy as np
+from bench_json import emit
 
 FULL_RUNS = 2400
 FOLDS = 10
@@ -102,13 +102,8 @@ def main() -> None:
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs",
         "load": os.getloadavg()[0],
     }
-    if args.json:
-        text = json.dumps(out, indent=1)
-        if args.json == "-":
-            print(text)
-            return
-        with open(args.json, "w") as f:
-            f.write(text)
+    if emit(args.json, out):
+        return
     print(f"torch {out['torch']}, {args.threads} threads, {out['machine']}, load {out['load']:.1f}")
     print(
         f"Adam iteration, batch {args.batch_size}: median {it * 1e3:.0f} ms (min {min(times) * 1e3:.0f}, max "
