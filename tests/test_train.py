@@ -181,3 +181,16 @@ def test_train_command_writes_its_outputs(tmp_path: Path) -> None:
     assert (out_dir / "cv_patient_predictions.npz").is_file()
     info = NumpyCnn.load(out_dir / "model.safetensors").train_info
     assert info["seed"] == 0 and info["cv"]["mode"] == "patient" and info["patients"] == 3
+
+
+def test_train_command_refuses_bad_settings_before_writing(tmp_path: Path) -> None:
+    from lvadcore.cli import main
+
+    out = tmp_path / "never"
+    for bad in (["--iterations", "0"], ["--precision", "fp16"], ["--augment-noise", "-1"]):
+        try:
+            code = main(["train", "--data", str(tmp_path), "--out", str(out), *bad])
+        except SystemExit as e:  # argparse refuses a bad choice itself
+            code = e.code
+        assert code == 2, bad
+        assert not out.exists(), bad

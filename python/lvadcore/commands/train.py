@@ -105,9 +105,7 @@ def run(args: argparse.Namespace) -> int:
 
     from lvadcore.windows import WindowSettings, load_cohort
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    log = _log(out)
+    # Every argument is checked before anything is written.
     cfg = TrainConfig(
         iterations=args.iterations,
         batch_size=args.batch_size,
@@ -119,6 +117,9 @@ def run(args: argparse.Namespace) -> int:
         precision=args.precision,
     )
     settings = WindowSettings(t_pump_on=args.t_pump_on)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    log = _log(out)
     t0 = time.perf_counter()
     windows = load_cohort(args.data, settings)
     n_pat, n_run = len(np.unique(windows.patient_id)), len(np.unique(windows.run_id))
