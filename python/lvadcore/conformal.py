@@ -34,7 +34,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -630,17 +630,15 @@ def run_conformal(
     if save_calibration is not None:
         m0 = methods[0]
         full = calibrate(est, w.y, a, m0, patient_id=w.patient_id, seed=seed, model_checksum=digest)
-        full = Calibration(
-            **{
-                **{k: v for k, v in asdict(full).items() if k != "info"},
-                "info": {
-                    **full.info,
-                    "data": doc["data"],
-                    "patients": doc["patients"],
-                    "windows": len(w),
-                    "note": "calibrated on every patient of data; coverage measured on patient splits",
-                },
-            }
+        full = replace(
+            full,
+            info={
+                **full.info,
+                "data": doc["data"],
+                "patients": doc["patients"],
+                "windows": len(w),
+                "note": "calibrated on every patient of data; coverage measured on patient splits",
+            },
         )
         doc["saved_calibration"] = {"path": str(full.save(save_calibration)), **full.to_dict()}
     o = Path(out)

@@ -50,6 +50,7 @@ from numpy.typing import NDArray
 from lvadcore import __version__
 from lvadcore._spec import beat_specs, channel_specs
 from lvadcore.errors import FormatError, UnknownNameError
+from lvadcore.result import CONGESTION_ABOVE_MMHG, SUCTION_BELOW_MMHG
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -58,8 +59,6 @@ if TYPE_CHECKING:
 #: Waveforms kept per run (all at the output rate, 200 Hz).
 WAVEFORMS = ("q_p", "p_lv", "p_ao", "p_la", "speed")
 CHUNK = 4000
-SUCTION_BELOW_MMHG = 0.0
-CONGESTION_ABOVE_MMHG = 20.0
 RUN_COLUMNS = (
     "run_id",
     "patient_id",

@@ -43,14 +43,16 @@ from lvadcore.control import ControllerConfig
 from lvadcore.errors import FormatError, InvalidValueError
 from lvadcore.metrics import COLUMNS, agreement
 from lvadcore.protocol import Protocol
+from lvadcore.result import CONGESTION_ABOVE_MMHG, SUCTION_BELOW_MMHG
 from lvadcore.scenarios import Interpretation, Scenario, select
 
 if TYPE_CHECKING:
     import pandas as pd
 
 VARIANTS = ("measured", "estimated", "constant")
-SUCTION_MMHG = 0.0
-CONGESTION_MMHG = 20.0
+# The hazard thresholds of the whole package (lvadcore.result).
+SUCTION_MMHG = SUCTION_BELOW_MMHG
+CONGESTION_MMHG = CONGESTION_ABOVE_MMHG
 #: Tracking error window at the end of each run, s.
 TRACK_WINDOW_S = 10.0
 #: A sample within this many rpm of 1800 or 4000 counts as "at the limit".
@@ -301,6 +303,19 @@ def reduce_run(
     return RunTrace(row, t_b, pre, est, speed.astype(np.float32), fs)
 
 
+def paper_protocol(protocol: Protocol | None) -> Protocol:
+    """The closed-loop timeline: `protocol`, or the paper's by default; only the tuned ('paper') kind."""
+    proto = protocol or Protocol(kind="paper")
+    if proto.kind != "paper":
+        raise InvalidValueError(
+            f"invalid value for 'protocol': {proto.kind!r} (allowed: 'paper', the tuned timeline)",
+            "protocol",
+            repr(proto.kind),
+            "paper",
+        )
+    return proto
+
+
 def _check_args(n_patients: int, threads: int | None) -> None:
     if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 0):
         raise InvalidValueError(
@@ -350,14 +365,7 @@ def evaluate(
 
     t0 = time.perf_counter()
     _check_args(n_patients, threads)
-    proto = protocol or Protocol(kind="paper")
-    if proto.kind != "paper":
-        raise InvalidValueError(
-            f"invalid value for 'protocol': {proto.kind!r} (allowed: 'paper', the tuned timeline)",
-            "protocol",
-            repr(proto.kind),
-            "paper",
-        )
+    proto = paper_protocol(protocol)
     base_cfg = controller or ControllerConfig()
     model_path = Path(model) if model is not None else DEFAULT_MODEL
     variants = {

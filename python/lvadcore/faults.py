@@ -61,6 +61,7 @@ import numpy as np
 from lvadcore import __version__, _core
 from lvadcore._spec import as_real, is_real, unknown_name
 from lvadcore.errors import InvalidValueError
+from lvadcore.result import CONGESTION_ABOVE_MMHG, SUCTION_BELOW_MMHG
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -68,8 +69,9 @@ if TYPE_CHECKING:
     from lvadcore.control import ControllerConfig
     from lvadcore.protocol import Protocol
 
-SUCTION_MMHG = 0.0
-CONGESTION_MMHG = 20.0
+# The hazard thresholds of the whole package (lvadcore.result).
+SUCTION_MMHG = SUCTION_BELOW_MMHG
+CONGESTION_MMHG = CONGESTION_ABOVE_MMHG
 #: A speed step larger than the slew limit by more than this (rpm per sample) is a violation.
 SLEW_TOL_RPM = 1e-9
 #: A speed outside 1800-4000 rpm by more than this (rpm) is a violation.
@@ -381,18 +383,18 @@ def mode_log(modes: Any) -> list[dict[str, Any]]:
 # ------------------------------------------------------------------------------------------ campaign
 
 
-def _columns(names: list[tuple[str, str]]) -> dict[str, int]:
-    return {n: i for i, (n, _) in enumerate(names)}
-
-
 @cache
 def _ch() -> dict[str, int]:
-    return _columns(_core.channels())
+    from lvadcore.evaluate import _CH
+
+    return _CH
 
 
 @cache
 def _bc() -> dict[str, int]:
-    return _columns(_core.beat_columns())
+    from lvadcore.evaluate import _BC
+
+    return _BC
 
 
 def _events(res: dict[str, Any], t_control: float) -> dict[str, Any]:
@@ -590,22 +592,14 @@ def run_campaign(
     from lvadcore.batch import stream
     from lvadcore.cohort import make_cohort
     from lvadcore.control import ControllerConfig
-    from lvadcore.evaluate import _bar, _check_unseen
+    from lvadcore.evaluate import _bar, _check_unseen, paper_protocol
     from lvadcore.export import DEFAULT_MODEL
-    from lvadcore.protocol import Protocol
     from lvadcore.scenarios import select
 
     t0 = time.perf_counter()
     n_patients = _check_int("patients", n_patients, 1)
     threads = _check_int("threads", threads or 0, 0)
-    proto = protocol or Protocol(kind="paper")
-    if proto.kind != "paper":
-        raise InvalidValueError(
-            f"invalid value for 'protocol': {proto.kind!r} (allowed: 'paper', the tuned timeline)",
-            "protocol",
-            repr(proto.kind),
-            "paper",
-        )
+    proto = paper_protocol(protocol)
     t_on = proto.t_scenario + 10.0 if onset is None else as_real("onset", onset, "finite, s")
     if not proto.t_control < t_on < proto.t_end:
         raise InvalidValueError(

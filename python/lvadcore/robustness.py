@@ -136,14 +136,10 @@ def parse_levels(text: str | Sequence[float]) -> tuple[float, ...]:
 
 
 def load_engine(model: str | Path) -> Any:
-    """The Rust `_core.CnnModel` of a weight file (numpy `NumpyCnn` if the extension lacks it)."""
-    from lvadcore import _core
+    """The fastest CNN engine of a weight file, checked (`export.load_estimator`)."""
+    from lvadcore.export import load_estimator
 
-    if hasattr(_core, "CnnModel"):
-        return _core.CnnModel(str(model))
-    from lvadcore.export import NumpyCnn
-
-    return NumpyCnn.load(model)
+    return load_estimator(model)
 
 
 def predict_impaired(
@@ -244,9 +240,10 @@ def sweep(
         m = agreement(est, windows.y)
         row = {"noise_sd": sd, "flow_bias": imp.bias, "flow_scale": imp.scale, **m}
         if calibration is not None:
-            lo, hi = calibration.bounds(est)
-            row["coverage"] = float(np.mean((windows.y >= lo) & (windows.y <= hi)))
-            row["mean_width"] = float(np.mean(hi - lo))
+            from lvadcore.conformal import coverage
+
+            c = coverage(calibration, est, windows.y)
+            row["coverage"], row["mean_width"] = c["coverage"], c["mean_width"]
         rows.append(row)
         sc: dict[str, dict[str, float]] = {}
         for s in scenarios:

@@ -267,6 +267,9 @@ impl PreloadController {
     fn feedback_value(&mut self, t: f64, v: f64) {
         if self.last_value_t.is_finite() {
             let iv = t - self.last_value_t;
+            // The beat interval the "no value for more than N beats" check scales: an exponential
+            // average (weight 0.2) of intervals between feedback values, ignoring those outside
+            // 0.2-3 s (heart rates 20-300 /min) [ASSUMED; docs/model.md, supervisor].
             if iv > 0.2 && iv < 3.0 {
                 self.value_interval = 0.8 * self.value_interval + 0.2 * iv;
             }

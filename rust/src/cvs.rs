@@ -94,27 +94,6 @@ pub struct Derived {
     pub t_c: f64,
 }
 
-/// Ventricular and atrial activation at time-in-beat `tau` for period `t_c`.
-#[inline]
-#[must_use]
-pub fn activation(p: &Params, tau: f64, t_c: f64) -> (f64, f64) {
-    let t_sys = p.t_sys0 - p.k_sys / t_c;
-    let e_v = if tau < t_sys {
-        let s = (std::f64::consts::PI * tau / t_sys).sin();
-        s * s
-    } else {
-        0.0
-    };
-    let a0 = t_c - p.t_a;
-    let e_a = if tau >= a0 {
-        let s = (std::f64::consts::PI * (tau - a0) / p.t_a).sin();
-        s * s
-    } else {
-        0.0
-    };
-    (e_v, e_a)
-}
-
 /// Constants of the right-hand side that depend only on the parameters: the reciprocals of the
 /// resistances, inertances and cycle length, and the activation timing. Computed once per parameter
 /// set (`Coef::new`), so a right-hand-side call divides only in the septum Newton step.
@@ -164,9 +143,12 @@ impl Coef {
         }
     }
 
-    /// `activation` with the precomputed timing.
+    /// Ventricular and atrial activation at time-in-beat `tau`: `e_v = sin^2(pi tau / T_sys)` in
+    /// systole, `T_sys = T_sys0 - k_sys / T_c` (Ursino 1998), and the atrial sin^2 pulse of length
+    /// `T_a` ending at ventricular onset [ASSUMED, docs/model.md].
     #[inline]
-    fn activation(&self, tau: f64) -> (f64, f64) {
+    #[must_use]
+    pub fn activation(&self, tau: f64) -> (f64, f64) {
         let e_v = if tau < self.t_sys {
             let s = (self.w_sys * tau).sin();
             s * s
@@ -436,8 +418,7 @@ impl Cvs {
         let q_pa = x[Q_PA];
 
         let (q_p, dq_p, r_suc) = if u.pump_on {
-            let (dq, r) =
-                pump::branch_derivative_inv(p, c.inv_l_pump, p_lv, p_ao, x[Q_P], u.speed_rpm);
+            let (dq, r) = pump::branch_derivative(p, c.inv_l_pump, p_lv, p_ao, x[Q_P], u.speed_rpm);
             (x[Q_P], dq, r)
         } else {
             (0.0, 0.0, pump::suction_resistance(p, p_lv))

@@ -46,17 +46,11 @@ pub fn branch_inertance(p: &Params) -> f64 {
     p.l_in + p.l_out + p.l_p
 }
 
-/// dQ_p/dt of the pump branch (mL/s^2) and the suction resistance in force.
+/// dQ_p/dt of the pump branch (mL/s^2) and the suction resistance in force, given
+/// `inv_l = 1 / branch_inertance(p)` (precomputed per parameter set, `cvs::Coef`).
 #[inline]
 #[must_use]
-pub fn branch_derivative(p: &Params, p_lv: f64, p_ao: f64, q: f64, w: f64) -> (f64, f64) {
-    branch_derivative_inv(p, 1.0 / branch_inertance(p), p_lv, p_ao, q, w)
-}
-
-/// `branch_derivative` given `inv_l = 1 / branch_inertance(p)`.
-#[inline]
-#[must_use]
-pub fn branch_derivative_inv(
+pub fn branch_derivative(
     p: &Params,
     inv_l: f64,
     p_lv: f64,

@@ -228,11 +228,7 @@ impl Schedule {
     /// not change (any earlier result of `params_at` or `refresh_params` for the same base): only the
     /// changed parameters are rewritten, instead of copying the whole set.
     pub fn refresh_params(&self, base: &Params, t: f64, out: &mut Params) {
-        for c in &self.changes {
-            if let (Some(slot), Some(v)) = (out.slot_mut(c.param), base.slot(c.param)) {
-                *slot = v;
-            }
-        }
+        self.copy_changed(base, out);
         self.apply_changes(t, out);
     }
 
