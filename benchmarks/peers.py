@@ -5,15 +5,15 @@ a fine-step reference so that speed is compared at equal accuracy (issue 8, part
 Two models, both from the `default` preset's parameters (`--preset`):
 
 - **full**: lvadcore's model as it is (septum, pericardium, EDPVR exponentials, P_thor). Peers:
-  lvadcore RK4 at 5 ms (refined by the core to its stability bound) and 1 ms; solve_ivp RK45 and
-  LSODA. Reference: lvadcore at dt = 1/32 ms.
+  lvadcore ETDRK4 (the default scheme) at 5 and 2.5 ms, lvadcore RK4 at 1, 0.5 and 0.25 ms; solve_ivp
+  RK45 and LSODA. Reference: lvadcore RK4 at dt = 1/32 ms.
 - **pump 2600**: the full model with the HVAD at 2600 rpm from t = 0 (lvadcore and solve_ivp LSODA;
-  svZeroDSolver has no pump block). Reference: lvadcore at dt = 1/32 ms.
+  svZeroDSolver has no pump block). Reference: lvadcore RK4 at dt = 1/32 ms.
 - **loop**: what svZeroDSolver can hold (no septum, no pericardium, P_thor = 0, one rest volume per
   chamber; `peerlib.svzerod_model` documents each item). Peers: svZeroDSolver at 5 ms and 1 ms;
   lvadcore on `peer_params` (a near-rigid septum). References: solve_ivp DOP853 at rtol 1e-10 with
-  an exactly rigid septum (the equations svZeroDSolver solves) for svZeroDSolver, and lvadcore at
-  1/32 ms for lvadcore; the gap between the two references is printed.
+  an exactly rigid septum (the equations svZeroDSolver solves) for svZeroDSolver, and lvadcore RK4
+  at 1/32 ms for lvadcore; the gap between the two references is printed.
 
 Errors over the last 10 s (10 beats): |MAP - ref|, max |LVEDP - ref| per beat, RMS of the aortic and
 mitral valve flow differences, max |P_lv - ref|. Times: median, min and max of `--repeats` runs of
@@ -47,19 +47,22 @@ import lvadcore
 from lvadcore import _core
 
 NAMES = [r["name"] for r in _core.parameter_table()]
-# Requested steps; the core refines each to an integer fraction of 5 ms inside RK4's stability bound.
-OUR_DT = (5e-3, 0.5e-3, 0.25e-3)
+# (scheme, requested step); the core refines each to an integer fraction of 5 ms inside the scheme's
+# stability bound (RK4 must resolve the inertance decays, ETDRK4 takes them exactly).
+OUR_DT = (("etd4", 5e-3), ("etd4", 2.5e-3), ("rk4", 1e-3), ("rk4", 0.5e-3), ("rk4", 0.25e-3))
+REF = ("rk4", 1 / 32e3)
 PUMP_RPM = 2600.0
 
 
 def lvadcore_run(
-    values: dict[str, float], duration: float, dt: float, speed: float = 0.0
+    values: dict[str, float], duration: float, case: tuple[str, float], speed: float = 0.0
 ) -> Callable[[], dict[str, Any]]:
+    scheme, dt = case
     patient = lvadcore.Patient.from_preset("default", **{k: values[k] for k in NAMES})
 
     def go() -> dict[str, Any]:
         t0 = time.perf_counter()
-        r = lvadcore.simulate(patient, speed, duration, dt=dt)
+        r = lvadcore.simulate(patient, speed, duration, dt=dt, scheme=scheme)
         out: dict[str, Any] = {c: r[c] for c in ("p_lv", "p_ao", "q_av", "q_mt", "q_p")}
         out.update(wall_s=time.perf_counter() - t0, h=r.h, steps=round(duration / r.h))
         return out
@@ -67,8 +70,10 @@ def lvadcore_run(
     return go
 
 
-def our_label(dt: float, h: float) -> str:
-    return f"lvadcore RK4 dt {dt * 1e3:g} ms" + (f" (h {h * 1e3:g} ms)" if abs(h - dt) > 1e-12 else "")
+def our_label(case: tuple[str, float], h: float) -> str:
+    scheme, dt = case
+    name = {"etd4": "ETDRK4", "rk4": "RK4"}.get(scheme, scheme)
+    return f"lvadcore {name} dt {dt * 1e3:g} ms" + (f" (h {h * 1e3:g} ms)" if abs(h - dt) > 1e-12 else "")
 
 
 def main() -> None:
@@ -124,12 +129,12 @@ def main() -> None:
         timers.append((row, fn, [out["wall_s"]]))
 
     # --- full model -------------------------------------------------------------------------
-    log(f"reference: lvadcore dt 1/32 ms, {duration:g} s (full model)")
-    ref_full = lvadcore_run(values, duration, 1 / 32e3)()
-    for dt in OUR_DT:
-        fn = lvadcore_run(values, duration, dt)
+    log(f"reference: lvadcore RK4 dt 1/32 ms, {duration:g} s (full model)")
+    ref_full = lvadcore_run(values, duration, REF)()
+    for case in OUR_DT:
+        fn = lvadcore_run(values, duration, case)
         h = fn()["h"]
-        add("full", our_label(dt, h), fn, ref_full, repeats, kind="lvadcore")
+        add("full", our_label(case, h), fn, ref_full, repeats, kind="lvadcore")
     ivp = [("LSODA", 1e-4), ("LSODA", 1e-6)]
     if not args.quick:
         ivp.insert(0, ("RK45", 1e-6))
@@ -145,12 +150,12 @@ def main() -> None:
 
     # --- full model with the pump on (no svZeroDSolver block for it) ---------------------------
     pump = f"pump {PUMP_RPM:g}"
-    log(f"reference: lvadcore dt 1/32 ms, {duration:g} s ({pump} rpm)")
-    ref_pump = lvadcore_run(values, duration, 1 / 32e3, PUMP_RPM)()
-    for dt in OUR_DT:
-        fn = lvadcore_run(values, duration, dt, PUMP_RPM)
+    log(f"reference: lvadcore RK4 dt 1/32 ms, {duration:g} s ({pump} rpm)")
+    ref_pump = lvadcore_run(values, duration, REF, PUMP_RPM)()
+    for case in OUR_DT:
+        fn = lvadcore_run(values, duration, case, PUMP_RPM)
         h = fn()["h"]
-        add(pump, our_label(dt, h), fn, ref_pump, repeats, kind="lvadcore")
+        add(pump, our_label(case, h), fn, ref_pump, repeats, kind="lvadcore")
     for method, tol in [("LSODA", 1e-4), ("LSODA", 1e-6)]:
         add(
             pump,
@@ -167,16 +172,16 @@ def main() -> None:
         tol = 1e-8 if args.quick else 1e-10
         log(f"reference: solve_ivp DOP853 rtol {tol:g}, rigid septum, {duration:g} s (loop)")
         ref_exact = simulate_ivp(loop, duration, method="DOP853", rtol=tol, atol=tol, rigid_septum=True)
-        log(f"reference: lvadcore dt 1/32 ms, {duration:g} s (loop)")
-        ref_loop = lvadcore_run(loop, duration, 1 / 32e3)()
+        log(f"reference: lvadcore RK4 dt 1/32 ms, {duration:g} s (loop)")
+        ref_loop = lvadcore_run(loop, duration, REF)()
         gap = errors(ref_loop, ref_exact, t_c)
         model_change = {
             k: headline(ref_loop, t_c)[k] - headline(ref_full, t_c)[k] for k in ("map_mmhg", "lvedp_mmhg")
         }
-        for dt in OUR_DT:
-            fn = lvadcore_run(loop, duration, dt)
+        for case in OUR_DT:
+            fn = lvadcore_run(loop, duration, case)
             h = fn()["h"]
-            add("loop", our_label(dt, h), fn, ref_loop, repeats, kind="lvadcore")
+            add("loop", our_label(case, h), fn, ref_loop, repeats, kind="lvadcore")
         for dt in (5e-3, 1e-3):
             cfg = svzerod_model.build_config(loop, dt, duration)
             add(

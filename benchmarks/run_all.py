@@ -1,6 +1,6 @@
 """Run every benchmark and print one table (`make bench`): median, min and max of >= 5 runs each.
 
-Rows: the 120 s closed loop with the CNN in the loop (ms, real-time factor), the cost per RK4
+Rows: the 120 s closed loop with the CNN in the loop (ms, real-time factor), the cost per
 integration step, cohort throughput on 1 and 2 threads, Rust CNN inference per window, torch
 training per Adam iteration and per epoch, and the projected time of `lvadcore reproduce --full`
 from those per-stage costs and the full sizes of `lvadcore.reproduce_config.FULL`. Then the peers
@@ -139,7 +139,7 @@ def rows(res: dict[str, Any]) -> list[list[str]]:
         ns = sorted(r["ns_per_step"])
         out.append(
             [
-                f"cost per RK4 step ({r['case']}, h {r['h_s'] * 1e3:g} ms, 4 RHS calls)",
+                f"cost per {r.get('scheme', 'rk4')} step ({r['case']}, h {r['h_s'] * 1e3:g} ms, 4 RHS calls)",
                 _fmt(ns[len(ns) // 2]),
                 _fmt(ns[0]),
                 _fmt(ns[-1]),

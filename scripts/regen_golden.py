@@ -1,6 +1,8 @@
 """Regenerate the golden reference runs of the presets (tests/golden/presets.json).
 
-Each golden run: preset, constant speed from t = 0, 60 s at the default step; stored are the means
+Each golden run: preset, constant speed from t = 0, 60 s with classical RK4 at 1 ms (the reference
+scheme; the default ETDRK4 step is checked against these runs within the accuracy tolerances of
+tests/test_golden.py); stored are the means
 of the last five beats (every beat column) and LV pressure and pump flow at 20 instants of the last
 second. tests/test_golden.py reruns them and compares within the tolerances stored in the file.
 Regenerate only for an intended model change, and say why in the commit message.
@@ -27,8 +29,12 @@ ABS_TOL = 1e-6
 REL_TOL = 1e-7
 
 
-def golden_run(preset: str, rpm: float) -> dict[str, Any]:
-    out = _core.simulate(_core.preset_values(preset), [(0.0, rpm)], DURATION)
+SCHEME = "rk4"
+DT = 1e-3
+
+
+def golden_run(preset: str, rpm: float, scheme: str = SCHEME, dt: float = DT) -> dict[str, Any]:
+    out = _core.simulate(_core.preset_values(preset), [(0.0, rpm)], DURATION, dt=dt, scheme=scheme)
     beats = np.asarray(out["beats"])
     cols = [c for c, _ in _core.beat_columns()]
     chans = [c for c, _ in _core.channels()]
@@ -49,7 +55,8 @@ def main() -> None:
     runs = [golden_run(p, s) for p in _core.preset_names() for s in SPEEDS]
     doc = {
         "lvadcore_version": _core.__version__,
-        "default_dt_s": _core.DEFAULT_DT,
+        "scheme": SCHEME,
+        "dt_s": DT,
         "abs_tol": ABS_TOL,
         "rel_tol": REL_TOL,
         "runs": runs,

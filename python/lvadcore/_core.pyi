@@ -11,6 +11,7 @@ from lvadcore.errors import LvadError
 
 __all__ = [
     "DEFAULT_DT",
+    "DEFAULT_SCHEME",
     "DEFAULT_FS",
     "DEFAULT_U_SCALE",
     "SPEED_MAX_RPM",
@@ -40,6 +41,7 @@ __version__: str
 SPEED_MIN_RPM: float
 SPEED_MAX_RPM: float
 DEFAULT_DT: float
+DEFAULT_SCHEME: str
 DEFAULT_FS: float
 DEFAULT_U_SCALE: float
 
@@ -80,7 +82,7 @@ def simulate(
     duration: float,
     dt: float = ...,
     fs: float = ...,
-    scheme: str = "rk4",
+    scheme: str = "etd4",
     changes: Sequence[_ChangeSpec] = ...,
     shifts: Sequence[_ShiftSpec] = ...,
 ) -> _SimOutput: ...

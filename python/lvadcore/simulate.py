@@ -29,7 +29,7 @@ def simulate(
     *,
     dt: float | None = None,
     fs: float = _core.DEFAULT_FS,
-    scheme: str = "rk4",
+    scheme: str = _core.DEFAULT_SCHEME,
 ) -> SimulationResult:
     """Simulate `patient` for `duration` s with the pump at `speed`.
 
@@ -37,7 +37,9 @@ def simulate(
     `(t_start_s, rpm)` segments with increasing starts (the pump is off before the first one).
     Any speed other than 0 must lie in [SPEED_MIN_RPM, SPEED_MAX_RPM]; others are refused.
     `dt` is the largest integration step (default `_core.DEFAULT_DT`); the core refines it to an
-    integer fraction of the output period 1/fs.
+    integer fraction of the output period 1/fs and to the scheme's stability bound. `scheme` is
+    "etd4" (default: exponential RK4, the inertance branches' decay taken exactly), "rk4", "heun"
+    or "euler"; docs/model.md compares their accuracy and cost.
     """
     if not isinstance(patient, Patient):
         raise InvalidValueError(

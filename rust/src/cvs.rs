@@ -107,9 +107,9 @@ pub struct Coef {
     inv_r_sa: f64,
     inv_r_sv: f64,
     inv_r_ra: f64,
-    inv_l_ao: f64,
-    inv_l_pa: f64,
-    inv_l_pump: f64,
+    pub(crate) inv_l_ao: f64,
+    pub(crate) inv_l_pa: f64,
+    pub(crate) inv_l_pump: f64,
     inv_t_c: f64,
     /// Systole length T_sys and pi / T_sys.
     t_sys: f64,

@@ -10,8 +10,8 @@
 //!
 //! The head obeys the affinity law H(k w, k Q) = k^2 H(w, Q) for every a, b, c, and with a, b, c >= 0
 //! it falls monotonically with flow at every speed. The suction form is Simaan et al. 2009
-//! (alpha = 3.5 s/mL, threshold 1 mmHg); the cap `r_suc_max` keeps the branch time constant
-//! L/R above the integration step (an assumption, see docs/model.md).
+//! (alpha = 3.5 s/mL, threshold 1 mmHg); the cap `r_suc_max` bounds the branch decay rate R/L,
+//! which classical RK4 must resolve (ETDRK4 takes it exactly; an assumption, see docs/model.md).
 //! "Pump off" is a clamped branch: Q_p = 0 and dQ_p/dt = 0 (model-reference 4.4).
 
 use crate::params::Params;

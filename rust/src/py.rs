@@ -18,7 +18,7 @@ use crate::closed_loop::{
     ControllerSpec, Feedback, LawSpec, TargetSource, UpdateRate, DEFAULT_U_SCALE,
 };
 use crate::error::Error;
-use crate::integrator::Scheme;
+use crate::integrator::{Scheme, SCHEME_NAMES};
 use crate::mfac::{CfdlSettings, FfdlSettings};
 use crate::params::{Params, Preset, PARAM_SPECS, PRESET_NAMES};
 use crate::protocol::{Protocol, ProtocolOutput, Tuning};
@@ -168,7 +168,7 @@ fn output_to_dict<'py>(py: Python<'py>, out: SimOutput) -> PyResult<Bound<'py, P
 }
 
 #[pyfunction]
-#[pyo3(signature = (params, speed_segments, duration, dt=sim::DEFAULT_DT, fs=sim::DEFAULT_FS, scheme="rk4", changes=vec![], shifts=vec![]))]
+#[pyo3(signature = (params, speed_segments, duration, dt=sim::DEFAULT_DT, fs=sim::DEFAULT_FS, scheme=sim::DEFAULT_SCHEME.name(), changes=vec![], shifts=vec![]))]
 fn simulate<'py>(
     py: Python<'py>,
     params: Vec<f64>,
@@ -186,7 +186,7 @@ fn simulate<'py>(
             &Error::UnknownName {
                 kind: "scheme",
                 name: scheme.into(),
-                known: "euler, heun, rk4".into(),
+                known: SCHEME_NAMES.into(),
             },
         )
     })?;
@@ -599,12 +599,12 @@ fn job_from_dict(d: &Bound<'_, PyDict>, cache: &mut ModelCache) -> PyResult<Job>
         Some(p) if !p.is_none() => protocol_from_dict(p.downcast::<PyDict>()?)?,
         _ => Protocol::default(),
     };
-    let scheme: String = get(d, "scheme", Some("rk4".to_string()))?;
+    let scheme: String = get(d, "scheme", Some(sim::DEFAULT_SCHEME.name().to_string()))?;
     let scheme = Scheme::from_name(&scheme).ok_or_else(|| {
         let ex = Error::UnknownName {
             kind: "scheme",
             name: scheme.clone(),
-            known: "euler, heun, rk4".into(),
+            known: SCHEME_NAMES.into(),
         };
         err(d.py(), &ex)
     })?;
@@ -1045,6 +1045,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("SPEED_MIN_RPM", pump::SPEED_MIN_RPM)?;
     m.add("SPEED_MAX_RPM", pump::SPEED_MAX_RPM)?;
     m.add("DEFAULT_DT", sim::DEFAULT_DT)?;
+    m.add("DEFAULT_SCHEME", sim::DEFAULT_SCHEME.name())?;
     m.add("DEFAULT_FS", sim::DEFAULT_FS)?;
     m.add("DEFAULT_U_SCALE", DEFAULT_U_SCALE)?;
     m.add_function(wrap_pyfunction!(parameter_table, m)?)?;

@@ -10,13 +10,15 @@
 use crate::beats::{Beat, BeatTracker, ML_S_TO_L_MIN};
 use crate::cvs::{self, ix, Coef, Cvs, Derived, Inputs, N_STATE};
 use crate::error::{Error, Result};
-use crate::integrator::{stable_step, Scheme, System};
+use crate::integrator::{stable_step, Etd4, Scheme, System};
 use crate::params::Params;
 use crate::pump::{self, SPEED_MAX_RPM, SPEED_MIN_RPM};
 use crate::schedule::Schedule;
 
 /// Default integration step, s (chosen by the convergence study in docs/model.md).
-pub const DEFAULT_DT: f64 = 1.0e-3;
+pub const DEFAULT_DT: f64 = 2.5e-3;
+/// Default integration scheme (docs/model.md, "Integration and the step").
+pub const DEFAULT_SCHEME: Scheme = Scheme::Etd4;
 /// Output and control sample rate, Hz [SEED].
 pub const DEFAULT_FS: f64 = 200.0;
 
@@ -58,7 +60,7 @@ impl Default for SimConfig {
             duration: 120.0,
             dt: DEFAULT_DT,
             fs: DEFAULT_FS,
-            scheme: Scheme::Rk4,
+            scheme: DEFAULT_SCHEME,
         }
     }
 }
@@ -202,6 +204,8 @@ struct Plant<'a> {
     u: [Inputs; 3],
     inv_h: f64,
     evals: u64,
+    /// LV pressure of the last evaluation (the step's first stage when `linear_part` is called).
+    last_p_lv: f64,
 }
 
 impl Plant<'_> {
@@ -221,7 +225,9 @@ impl Plant<'_> {
     fn eval(&mut self, t: f64, x: &[f64; N_STATE], dx: &mut [f64; N_STATE]) -> Derived {
         let k = self.stage(t);
         self.evals += 1;
-        self.cvs.rhs_with(&self.p[k], &self.c[k], x, &self.u[k], dx)
+        let d = self.cvs.rhs_with(&self.p[k], &self.c[k], x, &self.u[k], dx);
+        self.last_p_lv = d.p_lv;
+        d
     }
 }
 
@@ -230,17 +236,63 @@ impl System<N_STATE> for Plant<'_> {
     fn rhs(&mut self, t: f64, x: &[f64; N_STATE], dx: &mut [f64; N_STATE]) {
         self.eval(t, x, dx);
     }
+
+    /// The three inertance branches' own decay, from the step's first parameter set: `-R_ao/L_ao`,
+    /// `-R_pa/L_pa`, and for the running pump `-(R_in + R_out + R_suc(P_lv) + c w)/L` with the
+    /// suction resistance at the step start (the head's `2 b |Q|` slope, about 13 1/s, stays in the
+    /// explicit part so that the weights are recomputed only when suction or the speed changes).
+    #[inline]
+    fn linear_part(&mut self, _t: f64, _x: &[f64; N_STATE], c: &mut [f64; N_STATE]) {
+        let (p, k) = (&self.p[0], &self.c[0]);
+        c[ix::Q_AO] = -p.r_ao * k.inv_l_ao;
+        c[ix::Q_PA] = -p.r_pa * k.inv_l_pa;
+        if self.u[0].pump_on {
+            let r_suc = pump::suction_resistance(p, self.last_p_lv);
+            let slope = p.r_in + p.r_out + r_suc + p.hq_c * self.u[0].speed_rpm;
+            c[ix::Q_P] = -slope * k.inv_l_pump;
+        }
+    }
 }
 
-fn fastest_rate(p: &Params) -> f64 {
-    let r_pump = (p.r_in + p.r_out + p.r_suc_max) / pump::branch_inertance(p).max(1e-12);
-    (p.r_ao / p.l_ao).max(p.r_pa / p.l_pa).max(r_pump)
+/// The fastest linear decay an explicit step must resolve (1/s): for RK4 the three inertance
+/// branches (`R_ao/L_ao`, `R_pa/L_pa`, the pump branch at the suction cap); for ETDRK4, which
+/// takes those decays exactly, the fastest valve-compliance pair, `(E_up + E_down) / R_valve` with
+/// the end-systolic elastances (an upper bound of the chamber stiffness near its working volume),
+/// and the undamped inertance oscillations `sqrt((E_a + E_b) / L)` scaled to RK4's imaginary-axis
+/// bound (2.83 instead of 2.785).
+fn fastest_rate(p: &Params, scheme: Scheme) -> f64 {
+    if scheme == Scheme::Etd4 {
+        let lv = p.e_es_lvf;
+        let rv = p.e_es_rvf;
+        let valves = [
+            (p.e_es_la + lv) / p.r_mt,
+            (lv + p.e_ao) / p.r_av,
+            (p.e_es_ra + rv) / p.r_tc,
+            (rv + p.e_pa) / p.r_pv,
+            (p.e_pu + p.e_es_la) / p.r_la,
+            (p.e_vc + p.e_es_ra) / p.r_ra,
+        ];
+        let osc = [
+            ((p.e_ao + p.e_sa) / p.l_ao).sqrt(),
+            ((p.e_pa + p.e_pu) / p.l_pa).sqrt(),
+            ((lv + p.e_ao) / pump::branch_inertance(p).max(1e-12)).sqrt(),
+        ];
+        let scale = 2.785 / 2.83;
+        valves
+            .into_iter()
+            .chain(osc.into_iter().map(|w| w * scale))
+            .fold(0.0, f64::max)
+    } else {
+        let r_pump = (p.r_in + p.r_out + p.r_suc_max) / pump::branch_inertance(p).max(1e-12);
+        (p.r_ao / p.l_ao).max(p.r_pa / p.l_pa).max(r_pump)
+    }
 }
 
 /// Integration step for a run: `(h, n_sub)` per output sample.
 #[must_use]
 pub fn choose_step(params: &Params, schedule: &Schedule, cfg: &SimConfig) -> (f64, usize) {
-    let rate = fastest_rate(params).max(fastest_rate(&schedule.params_final(params)));
+    let rate = fastest_rate(params, cfg.scheme)
+        .max(fastest_rate(&schedule.params_final(params), cfg.scheme));
     let h_max = cfg.dt.min(stable_step(cfg.scheme, rate));
     let ts = 1.0 / cfg.fs;
     let n_sub = ((ts / h_max) - 1e-9).ceil().max(1.0) as usize;
@@ -322,6 +374,7 @@ pub fn simulate_from(
         u: [u_cur; 3],
         inv_h: 1.0 / h,
         evals: 0,
+        last_p_lv: 0.0,
     };
     let mut prev: Option<(f64, f64, f64, f64)> = None; // (t, phase, p_lv, v_lv) at the previous step
     let mut new_beat: Option<Beat> = None;
@@ -332,6 +385,7 @@ pub fn simulate_from(
     // Volume added by the scheduled shifts, integrated with the scheme's own quadrature weights, so
     // the conservation check isolates the model's internal balance.
     let mut added = 0.0;
+    let mut etd = Etd4::<N_STATE>::default();
 
     for i in 0..n_samples {
         let t_sample = t_start + i as f64 / cfg.fs;
@@ -423,13 +477,14 @@ pub fn simulate_from(
 
             if timed && schedule.has_shifts() {
                 let q: [f64; 3] = std::array::from_fn(|k| plant.u[k].ext_inflow.iter().sum());
-                added += h * match cfg.scheme {
-                    Scheme::Euler => q[0],
-                    Scheme::Heun => 0.5 * (q[0] + q[2]),
-                    Scheme::Rk4 => (q[0] + 4.0 * q[1] + q[2]) / 6.0,
-                };
+                let wq = cfg.scheme.quadrature();
+                added += h * (wq[0] * q[0] + wq[1] * q[1] + wq[2] * q[2]);
             }
-            cfg.scheme.step_with_k1(&mut plant, t, &mut x, h, &k1);
+            if cfg.scheme == Scheme::Etd4 {
+                etd.step_with_k1(&mut plant, t, &mut x, h, &k1);
+            } else {
+                cfg.scheme.step_with_k1(&mut plant, t, &mut x, h, &k1);
+            }
             if !plant.u[0].pump_on {
                 x[ix::Q_P] = 0.0;
             }

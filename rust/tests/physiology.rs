@@ -4,6 +4,7 @@
 #![allow(clippy::float_cmp)] // valve flows are exactly zero when closed: that is what is checked
 
 use lvadcore::beats::Beat;
+use lvadcore::integrator::Scheme;
 use lvadcore::params::{Params, Preset};
 use lvadcore::schedule::{Profile, Schedule, Target};
 use lvadcore::sim::{self, simulate, SimConfig, SimOutput, SpeedProgram, CHANNELS};
@@ -237,17 +238,40 @@ fn settled_schedules_skip_no_change() {
 }
 
 #[test]
-fn stiff_schedules_refine_the_step() {
-    // Rising PVR to 500 dyn*s/cm^5 makes R_pa/L_pa ~ 4900 1/s: the step must shrink below 1 ms.
+fn stiff_schedules_refine_the_rk4_step_not_the_exponential_one() {
+    // Rising PVR to 500 dyn*s/cm^5 makes R_pa/L_pa ~ 4900 1/s: RK4's step must shrink below
+    // 1 ms, while ETDRK4 takes that decay exactly and keeps its 2.5 ms step.
     let p = Preset::Default.params();
     let mut s = Schedule::new();
     s.add_change("r_pa", 10.0, Target::Absolute(0.375), Profile::Step)
         .unwrap();
-    let (h, n_sub) = sim::choose_step(&p, &s, &SimConfig::default());
+    let rk4 = SimConfig {
+        scheme: Scheme::Rk4,
+        dt: 1e-3,
+        ..SimConfig::default()
+    };
+    let (h, n_sub) = sim::choose_step(&p, &s, &rk4);
     assert!(h < 0.5e-3 && n_sub >= 11, "h {h} n_sub {n_sub}");
     assert!((h * n_sub as f64 - 5e-3).abs() < 1e-15);
-    let out = run(&p, &s, vec![(0.0, 2600.0)], 30.0);
-    assert!(out.channels.iter().all(|c| c.iter().all(|v| v.is_finite())));
+    let (h_etd, n_etd) = sim::choose_step(&p, &s, &SimConfig::default());
+    assert_eq!(n_etd, 2, "h {h_etd}");
+    let program = || SpeedProgram::new(vec![(0.0, 2600.0)]).unwrap();
+    let cfg = |base: SimConfig| SimConfig {
+        duration: 30.0,
+        ..base
+    };
+    let fine = simulate(&p, &s, &cfg(rk4), &mut program()).unwrap();
+    let etd = simulate(&p, &s, &cfg(SimConfig::default()), &mut program()).unwrap();
+    assert!(etd.channels.iter().all(|c| c.iter().all(|v| v.is_finite())));
+    // Pump flow (L/min) and LV pressure (mmHg) within 0.01 of the refined RK4 run.
+    for ch in [0, 13] {
+        let err = etd.channels[ch]
+            .iter()
+            .zip(&fine.channels[ch])
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(err < 0.01, "channel {ch}: {err}");
+    }
 }
 
 #[test]
