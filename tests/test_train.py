@@ -194,3 +194,45 @@ def test_train_command_refuses_bad_settings_before_writing(tmp_path: Path) -> No
             code = e.code
         assert code == 2, bad
         assert not out.exists(), bad
+
+
+def _random_windows(n: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(0)
+    x = rng.normal(4.0, 1.0, (n, 600)).astype(np.float32)
+    y = (3.0 * x[:, ::50].mean(1) + rng.normal(0.0, 0.5, n)).astype(np.float32)
+    return x, y
+
+
+def test_compiled_engine_is_the_eager_computation() -> None:
+    """The compiled channels-last step trains the same network on the same batches with the same
+    dropout masks: the loss curves agree to float rounding (measured on 2000 windows, 30 iterations
+    of 1102: max |diff| 1.0e-3, as large as eager's own 1- vs 2-thread difference, 4.9e-4; the first
+    losses agree to 1e-6), and the same seed gives the same weights."""
+    x, y = _random_windows(600)
+    cfg = TrainConfig(iterations=12, batch_size=256, seed=1, threads=2, engine="eager")
+    eager = fit(x, y, config=cfg)
+    a = fit(x, y, config=replace(cfg, engine="compiled"))
+    b = fit(x, y, config=replace(cfg, engine="compiled"))
+    assert state_digest(a.model) == state_digest(b.model)
+    np.testing.assert_array_equal(a.losses, b.losses)
+    np.testing.assert_allclose(a.losses[:3], eager.losses[:3], rtol=1e-5)
+    np.testing.assert_allclose(a.losses, eager.losses, rtol=1e-3)
+    with torch.no_grad():  # the trained model's 1-D and channels-last forwards agree
+        xb = torch.from_numpy(x[:50])
+        a.model.train(False)
+        np.testing.assert_allclose(
+            a.model.forward_channels_last(xb).numpy(), a.model.forward_normalised(xb).numpy(), atol=1e-5
+        )
+
+
+def test_engine_choice() -> None:
+    from lvadcore.train import resolved_engine
+
+    assert TrainConfig().engine == "auto"
+    assert resolved_engine(TrainConfig(), 50_000) == "compiled"  # the paper's 1000 x 1102
+    assert resolved_engine(TrainConfig(iterations=300, batch_size=64), 50_000) == "eager"
+    assert resolved_engine(TrainConfig(engine="eager"), 50_000) == "eager"
+    assert resolved_engine(TrainConfig(precision="bf16"), 50_000) == "eager"  # measured faster in bf16
+    with pytest.raises(InvalidValueError, match="engine") as e:
+        TrainConfig(engine="jit")
+    assert e.value.field == "engine" and "compiled" in str(e.value.allowed)

@@ -38,6 +38,7 @@ from typing import Any
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from lvadcore.errors import InvalidValueError
@@ -216,8 +217,105 @@ class PreloadCnn(nn.Module):
         out: torch.Tensor = self.layers(z)
         return out[:, 0]
 
+    def forward_channels_last(self, x: torch.Tensor) -> torch.Tensor:
+        """`forward_normalised` computed on (N, C, 1, L) channels-last tensors (same layers, weights
+        and arithmetic up to float rounding; used by training, see `train.TrainConfig.kernels`).
+
+        oneDNN has no fast kernels for 1-D convolutions with 1-10 channels in torch's (N, C, L)
+        layout; as 2-D convolutions of height 1 in channels-last layout its fast (brgemm) kernels
+        apply. The even kernels' 'same' padding (left (k-1)//2, right k-1-left, as torch pads) is one
+        explicit zero pad and a symmetric conv padding. The two layers whose weight gradient oneDNN
+        computes by im2col + gemm (`_small_conv`) get it as a convolution over the batch instead.
+        """
+        if x.ndim == 2:
+            x = x[:, None, :]
+        z = ((x - self.input_mean) / self.input_std)[:, :, None, :]
+        z = z.contiguous(memory_format=torch.channels_last)
+        for layer in self.layers:
+            if isinstance(layer, nn.Conv1d):
+                z = _conv_channels_last(z, layer)
+            elif isinstance(layer, nn.BatchNorm1d):
+                z = _batch_norm(z, layer)
+            elif isinstance(layer, nn.MaxPool1d):
+                z = F.max_pool2d(z, (1, _int(layer.kernel_size)), (1, _int(layer.stride)))
+            elif isinstance(layer, nn.Flatten):
+                z = z.flatten(1)  # logical (C, L) order, as in the 1-D layout
+            else:
+                z = layer(z)
+        return z[:, 0]
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.forward_normalised(x) * self.output_std + self.output_mean
+
+
+def _int(v: Any) -> int:
+    return int(v[0]) if isinstance(v, tuple | list) else int(v)
+
+
+def _conv_channels_last(z: torch.Tensor, conv: nn.Conv1d) -> torch.Tensor:
+    k, stride = conv.kernel_size[0], conv.stride[0]
+    if conv.padding == "same":
+        left = (k - 1) // 2
+        right = k - 1 - left
+    else:
+        left = right = _int(conv.padding)
+    if right != left:  # torch's 'same' for even k: the extra zero on the right
+        z = F.pad(z, (0, right - left))
+    w = conv.weight[:, :, None, :]
+    if _small_conv(conv) and torch.is_grad_enabled() and conv.weight.requires_grad:
+        out: torch.Tensor = _SmallConv.apply(z, w, left)
+        if conv.bias is not None:
+            out = out + conv.bias[None, :, None, None]
+        return out
+    return F.conv2d(z, w, conv.bias, stride=(1, stride), padding=(0, left))
+
+
+def _small_conv(conv: nn.Conv1d) -> bool:
+    """Stride-1 layers with in x out channels <= 9 (the paper's first two), where oneDNN's weight
+    gradient falls back to im2col + gemm (measured 2-3x slower than a convolution over the batch)."""
+    return conv.stride[0] == 1 and conv.in_channels * conv.out_channels <= 9
+
+
+class _SmallConv(torch.autograd.Function):
+    """conv2d (height 1, stride 1) whose weight gradient is one convolution with the batch as channels:
+    dW[o, c, j] = sum_n,t g[n, o, t] x[n, c, t + j] = conv1d(x as (C, N, L), g as (O, N, L'))."""
+
+    @staticmethod
+    def forward(ctx: Any, z: torch.Tensor, w: torch.Tensor, pad: int) -> torch.Tensor:
+        ctx.save_for_backward(z, w)
+        ctx.pad = pad
+        return F.conv2d(z, w, padding=(0, pad))
+
+    @staticmethod
+    def backward(ctx: Any, g: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor | None, None]:
+        z, w = ctx.saved_tensors
+        pad = ctx.pad
+        grad_z = grad_w = None
+        if ctx.needs_input_grad[0]:
+            grad_z = torch.ops.aten.convolution_backward(
+                g, z, w, None, [1, 1], [0, pad], [1, 1], False, [0, 0], 1, [True, False, False]
+            )[0]
+        if ctx.needs_input_grad[1]:
+            zp = F.pad(z[:, :, 0, :], (pad, pad)).transpose(0, 1)  # (C, N, L + 2 pad)
+            gt = g[:, :, 0, :].transpose(0, 1)  # (O, N, L)
+            grad_w = F.conv1d(zp, gt).transpose(0, 1)[:, :, None, :]
+        return grad_z, grad_w, None
+
+
+def _batch_norm(z: torch.Tensor, bn: nn.BatchNorm1d) -> torch.Tensor:
+    """nn.BatchNorm1d's forward (momentum set, running statistics tracked) on any layout."""
+    if bn.training and bn.num_batches_tracked is not None:
+        bn.num_batches_tracked.add_(1)
+    return F.batch_norm(
+        z,
+        bn.running_mean,
+        bn.running_var,
+        bn.weight,
+        bn.bias,
+        bn.training or bn.running_mean is None,
+        bn.momentum if bn.momentum is not None else 0.0,
+        bn.eps,
+    )
 
 
 __all__ = ["CnnConfig", "ConvSpec", "PreloadCnn"]

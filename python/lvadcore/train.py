@@ -56,6 +56,15 @@ class TrainConfig:
     # matrix products in bfloat16 with float32 weights, optimiser and loss; about 2x faster on CPUs
     # with AVX-512 BF16 or AMX). Inference (export, Rust) is always float32.
     precision: str = "fp32"
+    # How the training step runs (the same network, loss, optimiser and batches either way):
+    # "compiled": `PreloadCnn.forward_channels_last` through torch.compile (inductor; fuses batch norm,
+    # LeakyReLU and pooling, oneDNN's channels-last convolutions; dropout masks from torch's generator
+    # as in eager mode), about 2x faster per iteration in fp32 on this project's CPU, after a one-off
+    # compile of about 40 s per process (cached on disk by torch); "eager": the 1-D layers as written
+    # (the code path of earlier versions, bit for bit); "auto": "compiled" when iterations x batch
+    # size >= 100 000 samples (where the compile pays for itself) in fp32, else "eager" (in bf16 the
+    # eager step measured faster: 0.46 vs 0.56 of the earlier fp32 step, side by side).
+    engine: str = "auto"
 
     def __post_init__(self) -> None:
         for name in ("iterations", "batch_size", "threads"):
@@ -81,6 +90,13 @@ class TrainConfig:
                 value=repr(self.precision),
                 allowed=", ".join(PRECISIONS),
             )
+        if self.engine not in ENGINES:
+            raise InvalidValueError(
+                f"invalid value for 'engine': {self.engine!r} (allowed: {', '.join(ENGINES)})",
+                field="engine",
+                value=repr(self.engine),
+                allowed=", ".join(ENGINES),
+            )
         if not (math.isfinite(self.noise_sd) and 0.0 <= self.noise_sd <= 10.0):
             raise InvalidValueError(
                 f"invalid value for 'noise_sd': {self.noise_sd!r} (allowed: finite, 0 <= SD <= 10 L/min)",
@@ -99,6 +115,10 @@ class TrainConfig:
 
 #: Training arithmetic choices of `TrainConfig.precision`.
 PRECISIONS = ("fp32", "bf16")
+#: Choices of `TrainConfig.engine`.
+ENGINES = ("auto", "compiled", "eager")
+#: `engine="auto"` compiles from this many training samples (iterations x batch size) on.
+AUTO_COMPILE_SAMPLES = 100_000
 
 
 @dataclass
@@ -111,7 +131,34 @@ class FitResult:
 def _deterministic(cfg: TrainConfig) -> None:
     torch.manual_seed(cfg.seed)
     torch.use_deterministic_algorithms(True)
+    # Deterministic mode also NaN-fills every new tensor (a debugging aid against reads of
+    # uninitialised memory, which no kernel used here does): 10% of an iteration, results unchanged.
+    torch.utils.deterministic.fill_uninitialized_memory = False  # type: ignore[attr-defined]
     torch.set_num_threads(cfg.threads)
+
+
+def resolved_engine(cfg: TrainConfig, n: int) -> str:
+    """The engine `fit` uses for `cfg` on `n` windows ("compiled" or "eager")."""
+    if cfg.engine != "auto":
+        return cfg.engine
+    big = cfg.iterations * min(cfg.batch_size, n) >= AUTO_COMPILE_SAMPLES
+    return "compiled" if big and cfg.precision == "fp32" else "eager"
+
+
+def _channels_last(model: PreloadCnn, x: torch.Tensor) -> torch.Tensor:
+    return model.forward_channels_last(x)
+
+
+_compiled: Callable[[PreloadCnn, torch.Tensor], torch.Tensor] | None = None
+
+
+def _compiled_forward() -> Callable[[PreloadCnn, torch.Tensor], torch.Tensor]:
+    """One compiled function for every model of the process (same shapes: compiled once)."""
+    global _compiled
+    if _compiled is None:
+        # fallback_random: dropout draws from torch's generator, so its masks are eager mode's.
+        _compiled = torch.compile(_channels_last, options={"fallback_random": True})
+    return _compiled
 
 
 def fit(
@@ -153,6 +200,10 @@ def fit(
     bar = _bar(progress, cfg.iterations, desc)
     t0 = time.perf_counter()
     model.train()
+    forward: Callable[[torch.Tensor], torch.Tensor] = model.forward_normalised
+    if resolved_engine(cfg, len(xs)) == "compiled":
+        compiled = _compiled_forward()
+        forward = lambda xb: compiled(model, xb)  # noqa: E731
     for it in range(cfg.iterations):
         if pos + batch > len(perm):
             perm, pos = torch.randperm(len(xs), generator=gen), 0
@@ -166,7 +217,7 @@ def fit(
         if cfg.noise_sd > 0:
             xb = xb + cfg.noise_sd * torch.randn(xb.shape, generator=noise_gen)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.precision == "bf16"):
-            out = model.forward_normalised(xb)
+            out = forward(xb)
         loss = loss_fn(out.float(), y_norm[idx])
         loss.backward()
         opt.step()
@@ -326,6 +377,7 @@ def state_digest(model: PreloadCnn) -> str:
 
 __all__ = [
     "CV_MODES",
+    "ENGINES",
     "CvResult",
     "FitResult",
     "TrainConfig",
@@ -333,5 +385,6 @@ __all__ = [
     "fit",
     "make_folds",
     "predict",
+    "resolved_engine",
     "state_digest",
 ]
