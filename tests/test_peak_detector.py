@@ -2,9 +2,11 @@
 (scripts/peak_detector_check.py reports the counts on a larger cohort).
 
 Measured with `python scripts/peak_detector_check.py --patients 4` (4 patients x 6 scenarios x 4
-speeds, 7908 beats): 112 misses and 22 extras (1.7 %), most of them at 3400 rpm in the exercise and
-postural scenarios, where suction flattens the flow waveform. The bound below (8 % of the beats of a
-2-patient cohort at 2000 and 3400 rpm, per scenario) guards against regressions of that level.
+speeds, 7908 beats): 14 misses and 24 extras (0.48 %; 112 and 22, 1.7 %, before the slope envelope
+stopped learning the refill after a suction notch and plateau confirmation was switched off), most
+of them at 3000-3400 rpm where suction shapes the waveform. The 2-patient cohort below had 2 misses +
+extras in 2396 beats (0.5 % in falling SVR, 0 elsewhere); the bound (2 % of the beats per scenario)
+guards against a return to the earlier level.
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ def test_one_peak_per_beat(name: str) -> None:
             beats += b
             bad += m + e
     assert beats > 300
-    assert bad <= 0.08 * beats, f"{bad} misses + extras in {beats} beats"
+    assert bad <= 0.02 * beats, f"{bad} misses + extras in {beats} beats"
 
 
 def test_causal_and_robust_to_dropouts() -> None:

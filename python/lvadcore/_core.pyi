@@ -11,8 +11,8 @@ from lvadcore.errors import LvadError
 
 __all__ = [
     "DEFAULT_DT",
-    "DEFAULT_SCHEME",
     "DEFAULT_FS",
+    "DEFAULT_SCHEME",
     "DEFAULT_U_SCALE",
     "SPEED_MAX_RPM",
     "SPEED_MIN_RPM",

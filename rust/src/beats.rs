@@ -173,15 +173,20 @@ impl BeatTracker {
 /// The flow is smoothed by a 3-sample moving average (15 ms at 200 Hz, suppressing single-sample
 /// spikes). A beat is armed by the systolic upstroke: the sample-to-sample rise of the smoothed flow
 /// exceeds `slope_level` times a slow envelope of the largest rises (it follows a larger rise at once
-/// and decays with time constant `envelope_tau` s). Diastolic bumps rise far more slowly, so they do
-/// not arm. Once armed, the running maximum is the candidate peak; it is confirmed when the flow has
-/// fallen `drop` of the flow envelope range below it, or `confirm_s` s have passed without a higher
-/// sample, and kept only if it stands above `env_min + level * (env_max - env_min)` (an atrial-kick
-/// bump or a suction notch is lower). A refractory period of `refractory` times the median of the last five
-/// peak-to-peak intervals (clamped to [`min_interval_s`, `max_refractory_s`]) follows each peak;
-/// heart-rate changes adapt through the median, the upper clamp keeps a wrong median from hiding the
-/// next beat, and an interval longer than 1.6 times the median (a missed beat) is not
-/// recorded, so one miss cannot lengthen the refractory period and cause more.
+/// and decays with time constant `envelope_tau / 3` s). Diastolic bumps rise far more slowly, so they
+/// do not arm. The slope envelope learns only outside the refractory period: with suction the flow
+/// drops into a notch at end-systole and refills steeply within that period, and a refill learned
+/// as an upstroke would lift the arming level above the next, gentler systolic upstroke (every other
+/// beat missed). Once armed, the running maximum is the candidate peak; it is confirmed when the flow
+/// has fallen `drop` of the flow envelope range below it (or after `confirm_s` s without a higher
+/// sample, if finite: off by default, since a flat diastolic plateau after a suction notch would be
+/// confirmed as a peak), and kept only if it stands above `env_min + level * (env_max - env_min)`
+/// (an atrial-kick bump or a suction notch is lower). A refractory period of `refractory` times the
+/// median of the last five peak-to-peak intervals (clamped to [`min_interval_s`,
+/// `max_refractory_s`]) follows each peak; heart-rate changes adapt through the median, the upper
+/// clamp keeps a wrong median from hiding the next beat, and an interval longer than 1.6 times the
+/// median (a missed beat) is not recorded, so one miss cannot lengthen the refractory period and
+/// cause more. `scripts/peak_detector_check.py` counts misses and extras against the true beats.
 #[derive(Debug, Clone)]
 pub struct PeakDetector {
     fs: f64,
@@ -213,10 +218,10 @@ impl PeakDetector {
             slope_level: 0.4,
             level: 0.5,
             drop: 0.15,
-            confirm_s: 0.12,
+            confirm_s: f64::INFINITY,
             refractory: 0.6,
             min_interval_s: 0.25,
-            max_refractory_s: 0.45,
+            max_refractory_s: 0.6,
             envelope_tau: 3.0,
             hist: [0.0; 3],
             prev_s: f64::NAN,
@@ -279,9 +284,18 @@ impl PeakDetector {
         } else {
             self.env_min + a * (s - self.env_min)
         };
+        let refr = self.median_interval().map_or(self.min_interval_s, |m| {
+            (self.refractory * m).clamp(self.min_interval_s, self.max_refractory_s)
+        }) * self.fs;
+        let in_refractory = self
+            .last_peak
+            .is_some_and(|p| (idx as f64) - (p as f64) < refr);
         // The slope envelope relaxes 3x faster than the level envelopes, so the step of a pump
-        // start (or a reconnected sensor) stops masking upstrokes within a few beats.
-        self.env_slope = if rise > self.env_slope {
+        // start (or a reconnected sensor) stops masking upstrokes within a few beats. It learns
+        // only outside the refractory period: the steep refill after a suction notch (LV pressure
+        // below the suction threshold at end-systole) comes within it and would otherwise raise the
+        // arming level above the next, gentler systolic upstroke (every other beat missed).
+        self.env_slope = if rise > self.env_slope && !in_refractory {
             rise
         } else {
             self.env_slope * (1.0 - 3.0 * a)
@@ -308,12 +322,6 @@ impl PeakDetector {
             }
             return None;
         }
-        let refr = self.median_interval().map_or(self.min_interval_s, |m| {
-            (self.refractory * m).clamp(self.min_interval_s, self.max_refractory_s)
-        }) * self.fs;
-        let in_refractory = self
-            .last_peak
-            .is_some_and(|p| (idx as f64) - (p as f64) < refr);
         if !in_refractory && range > 1e-9 && rise > self.slope_level * self.env_slope && rise > 0.0
         {
             self.cand = Some((idx, s));
