@@ -82,7 +82,7 @@ def simulate(
     duration: float,
     dt: float = ...,
     fs: float = ...,
-    scheme: str = "etd4",
+    scheme: str = ...,
     changes: Sequence[_ChangeSpec] = ...,
     shifts: Sequence[_ShiftSpec] = ...,
 ) -> _SimOutput: ...
