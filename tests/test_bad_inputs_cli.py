@@ -170,6 +170,12 @@ CASES: list[CliCase] = [
         [*EVAL, "--tune-preload-band", "8"],
         ["'tune_preload_band'", "'8'", "LO,HI"],
     ),
+    ("evaluate target band text", [*EVAL, "--target-band", "a,b"], ["'target_band'", "'a,b'", "LO,HI"]),
+    (
+        "evaluate target band reversed",
+        [*EVAL, "--target-band", "16,4"],
+        ["'target_band'", "(16.0, 4.0)", "low < high"],
+    ),
     ("evaluate model missing", [*EVAL, "--model", str(DIR / "none.safetensors")], ["'model'", "not a file"]),
     (
         "evaluate model a pickle",

@@ -145,3 +145,19 @@ def test_bad_controller_in_job_is_typed(tmp_path: Path) -> None:
     job["controller"] = {"feedback": "cnn", "model_path": str(tmp_path / "none.safetensors")}
     with pytest.raises(FormatError):
         _core.run_job(job)  # type: ignore[arg-type]
+
+
+def test_target_band_clamps_the_target_and_reports_the_rule_value() -> None:
+    # The nominal patient's rule target (about 8 mmHg at the short protocol's tuned speed) clamped
+    # from above and from below; without a band the target is the rule value itself.
+    tuned = float(_core.run_job(SHORT.tune_job(NOMINAL))["speed"])  # type: ignore[arg-type]
+    plain = _core.run_job(closed_loop_job(SHORT, NOMINAL, tuned, "postural", ControllerConfig()))
+    rule = float(plain["rule_target_preload"])
+    assert float(plain["target_preload"]) == rule and 0.0 < rule < 20.0
+    for band, want in (((rule + 2.0, rule + 4.0), rule + 2.0), ((rule - 4.0, rule - 2.0), rule - 2.0)):
+        proto = Protocol(
+            kind="paper", t_pump_on=10.0, t_control=25.0, t_scenario=30.0, t_end=50.0, target_band=band
+        )
+        res = _core.run_job(closed_loop_job(proto, NOMINAL, tuned, "postural", ControllerConfig()))
+        assert float(res["rule_target_preload"]) == pytest.approx(rule, abs=1e-12)
+        assert float(res["target_preload"]) == pytest.approx(want, abs=1e-12)

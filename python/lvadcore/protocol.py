@@ -11,6 +11,10 @@
 Defaults are the paper's: 25, 50, 70 and 120 s; CO 4-6 L/min, MAP 70-90 mmHg, target (5, 80).
 `preload_band` (mmHg, default None = the paper's rule) is an optional clinical refinement of the
 tuning: among the speeds inside the box, those whose preload lies in the band come first.
+`target_band` (mmHg, default None = the paper's rule) clamps the controller's target preload into
+the band: a patient whose preload at the tuned speed is already below the suction or above the
+congestion threshold gets a target inside it instead of holding that preload (an assumption beyond
+the paper, see docs/model.md).
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ class Protocol:
     grid_step: float = 100.0
     dt: float | None = None
     preload_band: tuple[float, float] | None = None
+    target_band: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -69,9 +74,9 @@ class Protocol:
         object.__setattr__(self, "co_range", _pair("co_range", self.co_range, "L/min", ordered=True))
         object.__setattr__(self, "map_range", _pair("map_range", self.map_range, "mmHg", ordered=True))
         object.__setattr__(self, "target", _pair("target", self.target, "(CO L/min, MAP mmHg)"))
-        if self.preload_band is not None:
-            band = _pair("preload_band", self.preload_band, "mmHg", ordered=True)
-            object.__setattr__(self, "preload_band", band)
+        for name in ("preload_band", "target_band"):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, _pair(name, getattr(self, name), "mmHg", ordered=True))
         self._order("t_pump_on", 0.0, "0 s")
         if self.kind == "paper":
             # Rust re-checks t_control >= t_pump_on + 5 and t_end > t_control.
@@ -109,6 +114,7 @@ class Protocol:
             "target": self.target,
             "grid_step": self.grid_step,
             "preload_band": self.preload_band,
+            "target_band": self.target_band,
         }
 
     def _base(self, params: list[float], changes: list[Any], shifts: list[Any]) -> dict[str, Any]:
@@ -156,7 +162,7 @@ class Protocol:
         for k in d:
             if k not in known:
                 raise unknown_name("protocol field", k, known)
-        for k in ("co_range", "map_range", "target", "preload_band"):
+        for k in ("co_range", "map_range", "target", "preload_band", "target_band"):
             if isinstance(d.get(k), list):
                 d[k] = tuple(d[k])
         return cls(**d)

@@ -32,6 +32,9 @@ pub struct Protocol {
     /// Optional preload band (mmHg) preferred among the speeds inside the box; `None` is the
     /// paper's rule (CO/MAP only).
     pub preload_band: Option<(f64, f64)>,
+    /// Optional band (mmHg) the controller's target preload is clamped into; `None` is the
+    /// paper's rule (the mean of the last 5 beats before the controller, whatever its value).
+    pub target_band: Option<(f64, f64)>,
 }
 
 impl Default for Protocol {
@@ -45,6 +48,7 @@ impl Default for Protocol {
             target: (5.0, 80.0),
             grid_step: 100.0,
             preload_band: None,
+            target_band: None,
         }
     }
 }
@@ -85,13 +89,14 @@ impl Protocol {
                 "finite, 10 <= step <= 1000 rpm",
             ));
         }
-        if let Some((lo, hi)) = self.preload_band {
-            if !(lo.is_finite() && hi.is_finite() && lo < hi) {
-                return Err(Error::invalid(
-                    "preload_band",
-                    lo,
-                    "finite lower < upper bound, mmHg",
-                ));
+        for (name, band) in [
+            ("preload_band", self.preload_band),
+            ("target_band", self.target_band),
+        ] {
+            if let Some((lo, hi)) = band {
+                if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+                    return Err(Error::invalid(name, lo, "finite lower < upper bound, mmHg"));
+                }
             }
         }
         for (name, (lo, hi)) in [("co_range", self.co_range), ("map_range", self.map_range)] {
@@ -251,8 +256,11 @@ pub struct ProtocolSpeed<'a> {
     started: bool,
     recent: Vec<f64>,
     applied: f64,
-    /// Target preload (mean of the last 5 beats before the controller starts), mmHg.
+    /// Target preload (mean of the last 5 beats before the controller starts, clamped into
+    /// `target_band` if one is set), mmHg.
     pub target_preload: f64,
+    /// The paper's rule value, before any clamp, mmHg.
+    pub rule_target: f64,
     /// Commands outside the range that were limited.
     pub limited: u64,
 }
@@ -267,6 +275,7 @@ impl<'a> ProtocolSpeed<'a> {
             recent: Vec::with_capacity(8),
             applied: 0.0,
             target_preload: f64::NAN,
+            rule_target: f64::NAN,
             limited: 0,
         }
     }
@@ -292,7 +301,11 @@ impl SpeedSource for ProtocolSpeed<'_> {
         }
         if !self.started {
             self.started = true;
-            self.target_preload = self.recent.iter().sum::<f64>() / self.recent.len().max(1) as f64;
+            self.rule_target = self.recent.iter().sum::<f64>() / self.recent.len().max(1) as f64;
+            self.target_preload = match self.protocol.target_band {
+                Some((lo, hi)) => self.rule_target.clamp(lo, hi),
+                None => self.rule_target,
+            };
             self.controller
                 .start(obs.t, self.applied, self.target_preload);
         }
@@ -316,6 +329,8 @@ pub struct ProtocolOutput {
     pub sim: SimOutput,
     pub tuning: Tuning,
     pub target_preload: f64,
+    /// The target by the paper's rule (equal to `target_preload` without a `target_band`).
+    pub rule_target: f64,
     pub limited: u64,
     pub controller: &'static str,
 }
@@ -344,6 +359,7 @@ pub fn run_protocol(
     Ok(ProtocolOutput {
         sim,
         target_preload: source.target_preload,
+        rule_target: source.rule_target,
         limited: source.limited,
         tuning,
         controller: name,

@@ -233,6 +233,7 @@ fn protocol_to_dict(py: Python<'_>, out: ProtocolOutput) -> PyResult<Bound<'_, P
     let d = output_to_dict(py, out.sim)?;
     d.set_item("tuning", tuning)?;
     d.set_item("target_preload", out.target_preload)?;
+    d.set_item("rule_target_preload", out.rule_target)?;
     d.set_item("limited", out.limited)?;
     d.set_item("controller", out.controller)?;
     Ok(d)
@@ -588,6 +589,7 @@ fn protocol_from_dict(d: &Bound<'_, PyDict>) -> PyResult<Protocol> {
         target: get(d, "target", Some(def.target))?,
         grid_step: get(d, "grid_step", Some(def.grid_step))?,
         preload_band: get(d, "preload_band", Some(def.preload_band))?,
+        target_band: get(d, "target_band", Some(def.target_band))?,
     })
 }
 

@@ -1,4 +1,5 @@
-"""Argument helpers shared by the subcommands: the patient options and `--set name=value`."""
+"""Argument helpers shared by the subcommands: the patient options, `--set name=value` and the
+protocol's optional preload bands."""
 
 from __future__ import annotations
 
@@ -19,6 +20,40 @@ def add_patient_arguments(parser: argparse.ArgumentParser) -> None:
         default=[],
         help="override one parameter (repeatable), e.g. --set e_es_lvf=0.71",
     )
+
+
+def add_band_arguments(parser: argparse.ArgumentParser) -> None:
+    """`--tune-preload-band` and `--target-band` (both off by default: the paper's rules)."""
+    parser.add_argument(
+        "--tune-preload-band",
+        metavar="LO,HI",
+        default=None,
+        help="optional clinical refinement of the speed tuning: among speeds inside the CO/MAP box "
+        "prefer those whose preload (mmHg) is in LO..HI (default: off, the paper's rule)",
+    )
+    parser.add_argument(
+        "--target-band",
+        metavar="LO,HI",
+        default=None,
+        help="optional: clamp the controller's target preload (mmHg) into LO..HI instead of holding "
+        "whatever the last 5 beats before it gave (default: off, the paper's rule)",
+    )
+
+
+def parse_band(field: str, text: str | None) -> tuple[float, float] | None:
+    """`LO,HI` as two floats (their order is checked by `Protocol`), None for None."""
+    if text is None:
+        return None
+    try:
+        lo, hi = (float(x) for x in text.split(","))
+    except ValueError:
+        raise InvalidValueError(
+            f"invalid value for {field!r}: {text!r} (allowed: LO,HI in mmHg with LO < HI)",
+            field,
+            repr(text),
+            "LO,HI in mmHg with LO < HI",
+        ) from None
+    return (lo, hi)
 
 
 def parse_set(items: list[str]) -> dict[str, float]:

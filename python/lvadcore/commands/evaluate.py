@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from lvadcore.commands._common import add_band_arguments, parse_band
+
 NAME = "evaluate"
 HELP = "evaluate FFDL-MFAC with measured vs CNN-estimated preload on unseen patients (Tables IV-V, Fig. 4)"
 
@@ -57,33 +59,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("protocol times (s; defaults are the paper's)")
     for name, default in (("t-pump-on", 25.0), ("t-control", 50.0), ("t-scenario", 70.0), ("t-end", 120.0)):
         g.add_argument(f"--{name}", type=float, default=default, metavar="S", help=f"({default:g})")
-    parser.add_argument(
-        "--tune-preload-band",
-        metavar="LO,HI",
-        default=None,
-        help="optional clinical refinement of the speed tuning: among speeds inside the CO/MAP box "
-        "prefer those whose preload (mmHg) is in LO..HI (default: off, the paper's rule)",
-    )
+    add_band_arguments(parser)
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--json", action="store_true", help="print results.json instead of the tables")
-
-
-def _band(text: str | None) -> tuple[float, float] | None:
-    if text is None:
-        return None
-    from lvadcore.errors import InvalidValueError
-
-    try:
-        lo, hi = (float(x) for x in text.split(","))
-    except ValueError:
-        raise InvalidValueError(
-            f"invalid value for 'tune_preload_band': {text!r} (allowed: LO,HI in mmHg with LO < HI)",
-            "tune_preload_band",
-            repr(text),
-            "LO,HI in mmHg with LO < HI",
-        ) from None
-    return (lo, hi)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -101,7 +80,8 @@ def run(args: argparse.Namespace) -> int:
         t_control=args.t_control,
         t_scenario=args.t_scenario,
         t_end=args.t_end,
-        preload_band=_band(args.tune_preload_band),
+        preload_band=parse_band("tune_preload_band", args.tune_preload_band),
+        target_band=parse_band("target_band", args.target_band),
     )
     ev = evaluate(
         args.model,

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from lvadcore.commands._common import add_band_arguments, parse_band
+
 NAME = "faults"
 HELP = "fault campaign: sensor/estimator faults x scenarios x patients against constant speed"
 
@@ -61,6 +63,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("protocol times (s; defaults are the paper's)")
     for name, default in (("t-pump-on", 25.0), ("t-control", 50.0), ("t-scenario", 70.0), ("t-end", 120.0)):
         g.add_argument(f"--{name}", type=float, default=default, metavar="S", help=f"({default:g})")
+    add_band_arguments(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--json", action="store_true", help="print the summary and targets as JSON")
 
@@ -75,6 +78,8 @@ def run(args: argparse.Namespace) -> int:
         t_control=args.t_control,
         t_scenario=args.t_scenario,
         t_end=args.t_end,
+        preload_band=parse_band("tune_preload_band", args.tune_preload_band),
+        target_band=parse_band("target_band", args.target_band),
     )
     sup = SupervisorConfig() if args.slew is None else SupervisorConfig(slew_rpm_s=args.slew)
     camp = run_campaign(
