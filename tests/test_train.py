@@ -225,14 +225,19 @@ def test_compiled_engine_is_the_eager_computation() -> None:
         )
 
 
-def test_engine_choice() -> None:
-    from lvadcore.train import resolved_engine
+def test_engine_choice(monkeypatch: pytest.MonkeyPatch) -> None:
+    from lvadcore import train
+    from lvadcore.train import have_cxx, resolved_engine
 
     assert TrainConfig().engine == "auto"
-    assert resolved_engine(TrainConfig(), 50_000) == "compiled"  # the paper's 1000 x 1102
+    assert resolved_engine(TrainConfig(), 50_000) == ("compiled" if have_cxx() else "eager")
     assert resolved_engine(TrainConfig(iterations=300, batch_size=64), 50_000) == "eager"
     assert resolved_engine(TrainConfig(engine="eager"), 50_000) == "eager"
     assert resolved_engine(TrainConfig(precision="bf16"), 50_000) == "eager"  # measured faster in bf16
+    # Without a C++ compiler on PATH "auto" stays eager (torch.compile would fail at the first step).
+    monkeypatch.setattr(train.shutil, "which", lambda _name: None)
+    assert not have_cxx() and resolved_engine(TrainConfig(), 50_000) == "eager"
+    assert resolved_engine(TrainConfig(engine="compiled"), 50_000) == "compiled"  # asked for explicitly
     with pytest.raises(InvalidValueError, match="engine") as e:
         TrainConfig(engine="jit")
     assert e.value.field == "engine" and "compiled" in str(e.value.allowed)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -62,8 +63,9 @@ class TrainConfig:
     # as in eager mode), about 2x faster per iteration in fp32 on this project's CPU, after a one-off
     # compile of about 40 s per process (cached on disk by torch); "eager": the 1-D layers as written
     # (the code path of earlier versions, bit for bit); "auto": "compiled" when iterations x batch
-    # size >= 100 000 samples (where the compile pays for itself) in fp32, else "eager" (in bf16 the
-    # eager step measured faster: 0.46 vs 0.56 of the earlier fp32 step, side by side).
+    # size >= 100 000 samples (where the compile pays for itself) in fp32 and a C++ compiler (g++,
+    # c++ or clang++) is on PATH, else "eager" (in bf16 the eager step measured faster: 0.46 vs 0.56
+    # of the earlier fp32 step, side by side).
     engine: str = "auto"
 
     def __post_init__(self) -> None:
@@ -142,7 +144,12 @@ def resolved_engine(cfg: TrainConfig, n: int) -> str:
     if cfg.engine != "auto":
         return cfg.engine
     big = cfg.iterations * min(cfg.batch_size, n) >= AUTO_COMPILE_SAMPLES
-    return "compiled" if big and cfg.precision == "fp32" else "eager"
+    return "compiled" if big and cfg.precision == "fp32" and have_cxx() else "eager"
+
+
+def have_cxx() -> bool:
+    """Whether a C++ compiler for torch.compile's CPU kernels is on PATH ("auto" is eager without)."""
+    return any(shutil.which(c) for c in ("g++", "c++", "clang++"))
 
 
 def _channels_last(model: PreloadCnn, x: torch.Tensor) -> torch.Tensor:
