@@ -148,16 +148,20 @@ def test_bad_controller_in_job_is_typed(tmp_path: Path) -> None:
 
 
 def test_target_band_clamps_the_target_and_reports_the_rule_value() -> None:
-    # The nominal patient's rule target (about 8 mmHg at the short protocol's tuned speed) clamped
-    # from above and from below; without a band the target is the rule value itself.
+    # The nominal patient's rule target (13.7 mmHg at the short protocol's tuned speed) clamped
+    # 3 mmHg from above and from below; without a band the target is the rule value itself.
     tuned = float(_core.run_job(SHORT.tune_job(NOMINAL))["speed"])  # type: ignore[arg-type]
     plain = _core.run_job(closed_loop_job(SHORT, NOMINAL, tuned, "postural", ControllerConfig()))
     rule = float(plain["rule_target_preload"])
     assert float(plain["target_preload"]) == rule and 0.0 < rule < 20.0
-    for band, want in (((rule + 2.0, rule + 4.0), rule + 2.0), ((rule - 4.0, rule - 2.0), rule - 2.0)):
+    for band, want in (((rule + 3.0, rule + 5.0), rule + 3.0), ((rule - 5.0, rule - 3.0), rule - 3.0)):
         proto = Protocol(
             kind="paper", t_pump_on=10.0, t_control=25.0, t_scenario=30.0, t_end=50.0, target_band=band
         )
         res = _core.run_job(closed_loop_job(proto, NOMINAL, tuned, "postural", ControllerConfig()))
         assert float(res["rule_target_preload"]) == pytest.approx(rule, abs=1e-12)
         assert float(res["target_preload"]) == pytest.approx(want, abs=1e-12)
+        # The controller (whose default target is its own feedback's mean) holds the clamped
+        # target, not the rule's: measured 16.63 for 16.72 and 10.29 for 10.72 mmHg.
+        last5 = float(np.asarray(res["beats"])[-5:, BC["preload"]].mean())
+        assert abs(last5 - want) < 1.0 and abs(last5 - rule) > 2.0, (last5, want, rule)

@@ -140,6 +140,8 @@ pub struct PreloadController {
     supervisor: Supervisor,
     impairer: Impairer,
     target_source: TargetSource,
+    /// The protocol's target band (`Controller::set_target_band`), applied to an own target.
+    target_band: Option<(f64, f64)>,
     recent: [f64; 5],
     n_recent: usize,
     last_value_t: f64,
@@ -237,6 +239,7 @@ impl PreloadController {
             supervisor: Supervisor::new(supervisor)?,
             impairer: Impairer::new(impairments)?,
             target_source: TargetSource::Measured,
+            target_band: None,
             recent: [f64::NAN; 5],
             n_recent: 0,
             last_value_t: f64::NAN,
@@ -356,10 +359,16 @@ impl Controller for PreloadController {
         }
     }
 
+    fn set_target_band(&mut self, band: Option<(f64, f64)>) {
+        self.target_band = band;
+    }
+
     fn start(&mut self, _t: f64, speed: f64, target_preload: f64) {
         let own = self.recent.iter().sum::<f64>() / 5.0;
         self.target = match self.target_source {
-            TargetSource::Feedback if self.n_recent >= 5 && own.is_finite() => own,
+            TargetSource::Feedback if self.n_recent >= 5 && own.is_finite() => {
+                self.target_band.map_or(own, |(lo, hi)| own.clamp(lo, hi))
+            }
             _ => target_preload,
         };
         self.speed = speed;

@@ -10,6 +10,9 @@ pub trait Controller: Send {
     fn observe(&mut self, _obs: &SampleObs<'_>) {}
     /// The controller takes over at `t` with `speed` (rpm) in force and the target preload (mmHg).
     fn start(&mut self, t: f64, speed: f64, target_preload: f64);
+    /// The protocol's optional band (mmHg) for the target, told before `start`; a controller that
+    /// picks its own target (from its feedback) clamps it into the band too.
+    fn set_target_band(&mut self, _band: Option<(f64, f64)>) {}
     /// Commanded speed (rpm) for the next sample interval, before the loop's limits are applied.
     /// `applied` is the speed actually applied over the previous interval (after limiting).
     fn update(&mut self, obs: &SampleObs<'_>, applied: f64) -> f64;

@@ -306,6 +306,7 @@ impl SpeedSource for ProtocolSpeed<'_> {
                 Some((lo, hi)) => self.rule_target.clamp(lo, hi),
                 None => self.rule_target,
             };
+            self.controller.set_target_band(self.protocol.target_band);
             self.controller
                 .start(obs.t, self.applied, self.target_preload);
         }
