@@ -43,6 +43,20 @@ def test_simulate_json(speed: str) -> None:
         assert doc["pump_flow_l_min"] == 0.0
 
 
+def test_simulate_scheme_choice() -> None:
+    # The default (ETDRK4, 2.5 ms) and classical RK4 at 1 ms agree to the default's accuracy
+    # (docs/model.md: <= 0.05 mmHg), and an unknown scheme is refused by argparse.
+    out = {}
+    for extra in ([], ["--scheme", "rk4", "--dt", "0.001"]):
+        proc = cli("simulate", "--speed", "2600", "--duration", "10", "--json", *extra)
+        assert proc.returncode == 0, proc.stderr
+        out[bool(extra)] = json.loads(proc.stdout)
+    for key in REQUIRED_KEYS:
+        assert out[True][key] == pytest.approx(out[False][key], abs=0.05), key
+    proc = cli("simulate", "--speed", "2600", "--scheme", "midpoint")
+    assert proc.returncode == 2 and "invalid choice" in proc.stderr
+
+
 def test_simulate_table() -> None:
     proc = cli("simulate", "--speed", "3000", "--duration", "8")
     assert proc.returncode == 0, proc.stderr

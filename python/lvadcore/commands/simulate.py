@@ -20,13 +20,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--speed", type=float, required=True, metavar="RPM", help="pump speed, 0 = off")
     parser.add_argument("--duration", type=float, default=30.0, metavar="SECONDS", help="default 30")
     parser.add_argument("--dt", type=float, default=None, metavar="SECONDS", help="largest integration step")
+    parser.add_argument(
+        "--scheme",
+        default=None,
+        choices=["etd4", "rk4", "heun", "euler"],
+        help="integration scheme (default etd4: exponential RK4; docs/model.md compares them)",
+    )
     parser.add_argument("--beats", type=int, default=5, metavar="N", help="average the last N beats (5)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
 
 
 def run(args: argparse.Namespace) -> int:
     patient = patient_from_args(args)
-    result = simulate(patient, speed=args.speed, duration=args.duration, dt=args.dt)
+    kw = {} if args.scheme is None else {"scheme": args.scheme}
+    result = simulate(patient, speed=args.speed, duration=args.duration, dt=args.dt, **kw)
     n = result.beat_rows.shape[0]
     if args.beats < 1 or n < args.beats:
         raise InvalidValueError(
