@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch loads OpenMP (see lvadcore.model)
 
@@ -241,3 +242,33 @@ def test_engine_choice(monkeypatch: pytest.MonkeyPatch) -> None:
     with pytest.raises(InvalidValueError, match="engine") as e:
         TrainConfig(engine="jit")
     assert e.value.field == "engine" and "compiled" in str(e.value.allowed)
+
+
+def test_cross_validation_resumes_finished_folds(
+    cohort: Windows, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from lvadcore import train
+
+    cfg = TrainConfig(iterations=3, batch_size=32, seed=2, threads=2)
+    first = cross_validate(cohort, "random", folds=4, config=cfg, max_folds=2, resume_dir=tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fold_1.npz", "fold_2.npz"]
+
+    # A rerun with the same data and settings trains no fold it has, only the missing ones.
+    calls: list[int] = []
+    real_fit = train.fit
+
+    def counting_fit(*args: Any, **kwargs: Any) -> Any:
+        calls.append(1)
+        return real_fit(*args, **kwargs)
+
+    monkeypatch.setattr(train, "fit", counting_fit)
+    again = cross_validate(cohort, "random", folds=4, config=cfg, max_folds=3, resume_dir=tmp_path)
+    assert len(calls) == 1  # fold 3 only
+    done = first.fold_of >= 0
+    np.testing.assert_array_equal(again.predicted[done], first.predicted[done])
+    assert again.fold_metrics[:2] == first.fold_metrics and again.fold_seconds[:2] == first.fold_seconds
+    # Other settings (another seed) make every saved fold stale: all are trained again.
+    calls.clear()
+    other = TrainConfig(iterations=3, batch_size=32, seed=3, threads=2)
+    cross_validate(cohort, "random", folds=4, config=other, max_folds=2, resume_dir=tmp_path)
+    assert len(calls) == 2

@@ -325,8 +325,16 @@ def _cv(cfg: Config, root: Path, sdir: Path, progress: bool) -> dict[str, Any]:
             seconds,
         )
 
+    # Finished folds are kept in DIR/cv/folds, so an interrupted stage resumes at its next fold.
     res = cross_validate(
-        windows, c["mode"], c["folds"], network(cfg), train_config(cfg), progress=progress, on_fold=on_fold
+        windows,
+        c["mode"],
+        c["folds"],
+        network(cfg),
+        train_config(cfg),
+        progress=progress,
+        on_fold=on_fold,
+        resume_dir=sdir / "folds",
     )
     done = res.fold_of >= 0
     np.savez_compressed(

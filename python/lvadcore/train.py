@@ -19,11 +19,14 @@ of near-equal size with `numpy.array_split`.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import math
 import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
@@ -331,10 +334,20 @@ def cross_validate(
     progress: bool = False,
     on_fold: Callable[[int, dict[str, float], float], None] | None = None,
     max_folds: int | None = None,
+    resume_dir: str | Path | None = None,
 ) -> CvResult:
-    """k-fold cross-validation; `max_folds` stops after that many folds (for quick looks)."""
+    """k-fold cross-validation; `max_folds` stops after that many folds (for quick looks).
+
+    With `resume_dir`, each finished fold's out-of-fold predictions are saved there
+    (`fold_<i>.npz`, written atomically) under a key of the settings, the data and the split; a
+    rerun with the same key loads those folds instead of training them again, so an interrupted run
+    resumes at the first unfinished fold. A fold saved under another key is trained again."""
     cfg = config or TrainConfig()
     splits = make_folds(windows, mode, folds, cfg.seed)
+    rdir = Path(resume_dir) if resume_dir is not None else None
+    key = _cv_key(windows, mode, folds, model_config, cfg) if rdir is not None else ""
+    if rdir is not None:
+        rdir.mkdir(parents=True, exist_ok=True)
     fold_of = np.full(len(windows), -1, np.int64)
     predicted = np.full(len(windows), np.nan)
     metrics: list[dict[str, float]] = []
@@ -346,14 +359,22 @@ def cross_validate(
 
         outer = tqdm(total=len(todo), desc=f"{mode} folds", dynamic_ncols=True)
     for i, (tr, va) in enumerate(todo):
-        res = fit(windows.x[tr], windows.y[tr], model_config, cfg, progress=progress, desc=f"fold {i + 1}")
-        est = predict(res.model, windows.x[va])
+        saved = _load_fold(rdir, i, key, va) if rdir is not None else None
+        if saved is not None:
+            est, secs = saved
+        else:
+            res = fit(
+                windows.x[tr], windows.y[tr], model_config, cfg, progress=progress, desc=f"fold {i + 1}"
+            )
+            est, secs = predict(res.model, windows.x[va]), res.seconds
+            if rdir is not None:
+                _save_fold(rdir, i, key, va, est, secs)
         predicted[va], fold_of[va] = est, i
         m = agreement(est, windows.y[va])
         metrics.append(m)
-        seconds.append(res.seconds)
+        seconds.append(secs)
         if on_fold is not None:
-            on_fold(i, m, res.seconds)
+            on_fold(i, m, secs)
         if outer is not None:
             outer.update(1)
             outer.set_postfix(rmse=f"{m['rmse']:.3f}", r=f"{m['r']:.3f}")
@@ -369,6 +390,50 @@ def cross_validate(
         fold_seconds=seconds,
         config={"train": dataclasses.asdict(cfg), "model": (model_config or CnnConfig()).to_dict()},
     )
+
+
+def _cv_key(windows: Windows, mode: str, folds: int, model_config: CnnConfig | None, cfg: TrainConfig) -> str:
+    """Digest of what a CV fold's result depends on: the settings, the windows and their labels."""
+    h = hashlib.blake2b(digest_size=16)
+    settings = {
+        "mode": mode,
+        "folds": folds,
+        "train": dataclasses.asdict(cfg),
+        "model": (model_config or CnnConfig()).to_dict(),
+    }
+    h.update(json.dumps(settings, sort_keys=True, default=str).encode())
+    for a in (windows.x, windows.y, windows.run_id, windows.patient_id):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def _fold_path(rdir: Path, i: int) -> Path:
+    return rdir / f"fold_{i + 1}.npz"
+
+
+def _save_fold(
+    rdir: Path, i: int, key: str, va: NDArray[np.int64], est: NDArray[np.float64], secs: float
+) -> None:
+    from lvadcore.dataset import atomic_write
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as f:
+            np.savez(f, key=np.array(key), va=va, est=est, seconds=np.array(secs))
+
+    atomic_write(_fold_path(rdir, i), write)
+
+
+def _load_fold(
+    rdir: Path, i: int, key: str, va: NDArray[np.int64]
+) -> tuple[NDArray[np.float64], float] | None:
+    """A saved fold's predictions and training time, or None when absent, unreadable or stale."""
+    try:
+        with np.load(_fold_path(rdir, i), allow_pickle=False) as z:
+            if str(z["key"]) != key or not np.array_equal(z["va"], va):
+                return None
+            return np.asarray(z["est"], dtype=np.float64), float(z["seconds"])
+    except (OSError, ValueError, KeyError):
+        return None
 
 
 def state_digest(model: PreloadCnn) -> str:

@@ -29,6 +29,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--folds", type=int, default=10, help="number of folds (10)")
     parser.add_argument("--max-folds", type=int, default=None, metavar="N", help="stop after N folds")
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep each finished fold in OUT/folds and, on a rerun with the same data and settings, "
+        "load the finished folds instead of training them again",
+    )
     parser.add_argument("--iterations", type=int, default=1000, help="Adam iterations (1000)")
     parser.add_argument("--batch-size", type=int, default=1102, help="batch size (1102)")
     parser.add_argument("--lr", type=float, default=1e-3, help="learning rate (1e-3)")
@@ -172,6 +178,7 @@ def run(args: argparse.Namespace) -> int:
             progress=not args.no_progress,
             on_fold=on_fold,
             max_folds=args.max_folds,
+            resume_dir=out / "folds" if args.resume else None,
         )
         df = table({str(i + 1): m for i, m in enumerate(res.fold_metrics)})
         df.to_csv(out / f"{prefix}_table3.csv", float_format="%.4f")
