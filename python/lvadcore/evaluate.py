@@ -281,7 +281,7 @@ def reduce_run(
         tuned_map=float(tune["map"]),
         tuned_in_box=bool(tune["in_box"]),
         target_preload=target,
-        rule_target_preload=float(res.get("rule_target_preload", target)),
+        rule_target_preload=float(res["rule_target_preload"]),
         beats_on=int(on.sum()),
         suction_beats=int((p_on < SUCTION_MMHG).sum()),
         congestion_beats=int((p_on > CONGESTION_MMHG).sum()),

@@ -471,6 +471,7 @@ def reduce_fault_run(
         "status": "ok",
         "error": "",
         "target_preload": float(res["target_preload"]),
+        # (a result dict built elsewhere may lack it: the target then is the rule's)
         "rule_target_preload": float(res.get("rule_target_preload", res["target_preload"])),
         "speed_min": float(pumped.min()) if pumped.size else math.nan,
         "speed_max": float(pumped.max()) if pumped.size else math.nan,

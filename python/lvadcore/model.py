@@ -219,7 +219,7 @@ class PreloadCnn(nn.Module):
 
     def forward_channels_last(self, x: torch.Tensor) -> torch.Tensor:
         """`forward_normalised` computed on (N, C, 1, L) channels-last tensors (same layers, weights
-        and arithmetic up to float rounding; used by training, see `train.TrainConfig.kernels`).
+        and arithmetic up to float rounding; used by training, see `train.TrainConfig.engine`).
 
         oneDNN has no fast kernels for 1-D convolutions with 1-10 channels in torch's (N, C, L)
         layout; as 2-D convolutions of height 1 in channels-last layout its fast (brgemm) kernels

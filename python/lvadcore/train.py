@@ -88,20 +88,15 @@ class TrainConfig:
                 value=repr(self.lr_schedule),
                 allowed="constant, cosine",
             )
-        if self.precision not in PRECISIONS:
-            raise InvalidValueError(
-                f"invalid value for 'precision': {self.precision!r} (allowed: {', '.join(PRECISIONS)})",
-                field="precision",
-                value=repr(self.precision),
-                allowed=", ".join(PRECISIONS),
-            )
-        if self.engine not in ENGINES:
-            raise InvalidValueError(
-                f"invalid value for 'engine': {self.engine!r} (allowed: {', '.join(ENGINES)})",
-                field="engine",
-                value=repr(self.engine),
-                allowed=", ".join(ENGINES),
-            )
+        for name, choices in (("precision", PRECISIONS), ("engine", ENGINES)):
+            value = getattr(self, name)
+            if value not in choices:
+                raise InvalidValueError(
+                    f"invalid value for {name!r}: {value!r} (allowed: {', '.join(choices)})",
+                    field=name,
+                    value=repr(value),
+                    allowed=", ".join(choices),
+                )
         if not (math.isfinite(self.noise_sd) and 0.0 <= self.noise_sd <= 10.0):
             raise InvalidValueError(
                 f"invalid value for 'noise_sd': {self.noise_sd!r} (allowed: finite, 0 <= SD <= 10 L/min)",
@@ -438,8 +433,6 @@ def _load_fold(
 
 def state_digest(model: PreloadCnn) -> str:
     """SHA-256 of every parameter and buffer (for determinism checks)."""
-    import hashlib
-
     h = hashlib.sha256()
     for name, t in sorted(model.state_dict().items()):
         h.update(name.encode())

@@ -18,7 +18,7 @@ fn main() {
     let p = Preset::Default.params();
     let mut cfg = SimConfig::default();
     if let Some(name) = std::env::args().nth(2) {
-        cfg.scheme = Scheme::from_name(&name).expect("scheme: euler, heun, rk4 or etd4");
+        cfg.scheme = Scheme::parse(&name).unwrap_or_else(|e| panic!("{e}"));
     }
     if let Some(ms) = std::env::args().nth(3).and_then(|a| a.parse::<f64>().ok()) {
         cfg.dt = ms * 1e-3;

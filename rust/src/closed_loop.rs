@@ -13,7 +13,7 @@ use std::sync::Arc;
 
 use crate::beats::PeakDetector;
 use crate::cnn::{Cnn, Workspace};
-use crate::control::Controller;
+use crate::control::{clamp_to_band, Controller};
 use crate::error::{Error, Result};
 use crate::mfac::{CfdlMfac, CfdlSettings, FfdlMfac, FfdlSettings, Pi};
 use crate::sim::SampleObs;
@@ -140,8 +140,6 @@ pub struct PreloadController {
     supervisor: Supervisor,
     impairer: Impairer,
     target_source: TargetSource,
-    /// The protocol's target band (`Controller::set_target_band`), applied to an own target.
-    target_band: Option<(f64, f64)>,
     recent: [f64; 5],
     n_recent: usize,
     last_value_t: f64,
@@ -239,7 +237,6 @@ impl PreloadController {
             supervisor: Supervisor::new(supervisor)?,
             impairer: Impairer::new(impairments)?,
             target_source: TargetSource::Measured,
-            target_band: None,
             recent: [f64::NAN; 5],
             n_recent: 0,
             last_value_t: f64::NAN,
@@ -359,15 +356,11 @@ impl Controller for PreloadController {
         }
     }
 
-    fn set_target_band(&mut self, band: Option<(f64, f64)>) {
-        self.target_band = band;
-    }
-
-    fn start(&mut self, _t: f64, speed: f64, target_preload: f64) {
+    fn start(&mut self, _t: f64, speed: f64, target_preload: f64, band: Option<(f64, f64)>) {
         let own = self.recent.iter().sum::<f64>() / 5.0;
         self.target = match self.target_source {
             TargetSource::Feedback if self.n_recent >= 5 && own.is_finite() => {
-                self.target_band.map_or(own, |(lo, hi)| own.clamp(lo, hi))
+                clamp_to_band(own, band)
             }
             _ => target_preload,
         };

@@ -9,7 +9,8 @@
 //! step, supplied by [`System::linear_part`]) treated exactly through the functions
 //! `phi_k(z) = sum_j z^j / (j + k)!`, and the remainder `N = f - c x` explicitly. A component with
 //! `c_i = 0` is advanced by exactly the classical RK4 formulas; a stiff linear decay (an inertance
-//! branch, `c = -R / L`) no longer bounds the step.
+//! branch, `c = -R / L`) no longer bounds the step. Reference: S. M. Cox and P. C. Matthews,
+//! "Exponential time differencing for stiff systems", J. Comput. Phys. 176 (2002) 430-455.
 
 /// A right-hand side dx/dt = f(t, x).
 pub trait System<const N: usize> {
@@ -27,6 +28,8 @@ impl<const N: usize, F: FnMut(f64, &[f64; N], &mut [f64; N])> System<N> for F {
         self(t, x, dx);
     }
 }
+
+use crate::error::{Error, Result};
 
 /// The names `Scheme::from_name` accepts, for error messages.
 pub const SCHEME_NAMES: &str = "euler, heun, rk4, etd4";
@@ -62,6 +65,15 @@ impl Scheme {
             "etd4" => Some(Scheme::Etd4),
             _ => None,
         }
+    }
+
+    /// `from_name`, or a typed error listing the known names.
+    pub fn parse(name: &str) -> Result<Self> {
+        Self::from_name(name).ok_or_else(|| Error::UnknownName {
+            kind: "scheme",
+            name: name.into(),
+            known: SCHEME_NAMES.into(),
+        })
     }
 
     /// The name `from_name` accepts.
@@ -137,6 +149,7 @@ impl Scheme {
                     x[i] += h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]);
                 }
             }
+            // Without a cache its weights are recomputed every step; `Stepper` keeps them.
             Scheme::Etd4 => Etd4::default().step_with_k1(sys, t, x, h, k1),
         }
     }
@@ -159,8 +172,45 @@ impl Scheme {
         n: usize,
     ) {
         let h = (t1 - t0) / n as f64;
+        let mut stepper = Stepper::new(self);
+        let mut k1 = [0.0; N];
         for k in 0..n {
-            self.step(sys, t0 + k as f64 * h, x, h);
+            let t = t0 + k as f64 * h;
+            sys.rhs(t, x, &mut k1);
+            stepper.step_with_k1(sys, t, x, h, &k1);
+        }
+    }
+}
+
+/// A scheme with the state it keeps from step to step (ETDRK4's cached weights).
+#[derive(Debug, Clone, Copy)]
+pub struct Stepper<const N: usize> {
+    scheme: Scheme,
+    etd: Etd4<N>,
+}
+
+impl<const N: usize> Stepper<N> {
+    #[must_use]
+    pub fn new(scheme: Scheme) -> Self {
+        Stepper {
+            scheme,
+            etd: Etd4::default(),
+        }
+    }
+
+    /// `Scheme::step_with_k1`, with ETDRK4's weights reused across steps.
+    #[inline]
+    pub fn step_with_k1<S: System<N>>(
+        &mut self,
+        sys: &mut S,
+        t: f64,
+        x: &mut [f64; N],
+        h: f64,
+        k1: &[f64; N],
+    ) {
+        match self.scheme {
+            Scheme::Etd4 => self.etd.step_with_k1(sys, t, x, h, k1),
+            s => s.step_with_k1(sys, t, x, h, k1),
         }
     }
 }

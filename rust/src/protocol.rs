@@ -10,7 +10,7 @@
 //! box whose preload lies in the band come first (then the nearest to the band).
 
 use crate::beats::Beat;
-use crate::control::Controller;
+use crate::control::{clamp_to_band, Controller};
 use crate::error::{Error, Result};
 use crate::params::Params;
 use crate::pump::{SPEED_MAX_RPM, SPEED_MIN_RPM};
@@ -302,13 +302,10 @@ impl SpeedSource for ProtocolSpeed<'_> {
         if !self.started {
             self.started = true;
             self.rule_target = self.recent.iter().sum::<f64>() / self.recent.len().max(1) as f64;
-            self.target_preload = match self.protocol.target_band {
-                Some((lo, hi)) => self.rule_target.clamp(lo, hi),
-                None => self.rule_target,
-            };
-            self.controller.set_target_band(self.protocol.target_band);
+            let band = self.protocol.target_band;
+            self.target_preload = clamp_to_band(self.rule_target, band);
             self.controller
-                .start(obs.t, self.applied, self.target_preload);
+                .start(obs.t, self.applied, self.target_preload, band);
         }
         let cmd = self.controller.update(obs, self.applied);
         let lim = if cmd.is_finite() {

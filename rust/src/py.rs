@@ -18,7 +18,7 @@ use crate::closed_loop::{
     ControllerSpec, Feedback, LawSpec, TargetSource, UpdateRate, DEFAULT_U_SCALE,
 };
 use crate::error::Error;
-use crate::integrator::{Scheme, SCHEME_NAMES};
+use crate::integrator::Scheme;
 use crate::mfac::{CfdlSettings, FfdlSettings};
 use crate::params::{Params, Preset, PARAM_SPECS, PRESET_NAMES};
 use crate::protocol::{Protocol, ProtocolOutput, Tuning};
@@ -180,16 +180,7 @@ fn simulate<'py>(
     changes: Vec<ChangeSpec>,
     shifts: Vec<ShiftSpec>,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let scheme = Scheme::from_name(scheme).ok_or_else(|| {
-        err(
-            py,
-            &Error::UnknownName {
-                kind: "scheme",
-                name: scheme.into(),
-                known: SCHEME_NAMES.into(),
-            },
-        )
-    })?;
+    let scheme = Scheme::parse(scheme).map_err(|e| err(py, &e))?;
     let out = guard(py, move || {
         let p = Params::from_slice(&params)?;
         let schedule = Schedule::from_specs(&changes, &shifts)?;
@@ -602,14 +593,7 @@ fn job_from_dict(d: &Bound<'_, PyDict>, cache: &mut ModelCache) -> PyResult<Job>
         _ => Protocol::default(),
     };
     let scheme: String = get(d, "scheme", Some(sim::DEFAULT_SCHEME.name().to_string()))?;
-    let scheme = Scheme::from_name(&scheme).ok_or_else(|| {
-        let ex = Error::UnknownName {
-            kind: "scheme",
-            name: scheme.clone(),
-            known: SCHEME_NAMES.into(),
-        };
-        err(d.py(), &ex)
-    })?;
+    let scheme = Scheme::parse(&scheme).map_err(|e| err(d.py(), &e))?;
     let duration = match kind.as_str() {
         "program" => get(d, "duration", None)?,
         _ => protocol.t_end,

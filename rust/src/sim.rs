@@ -10,7 +10,7 @@
 use crate::beats::{Beat, BeatTracker, ML_S_TO_L_MIN};
 use crate::cvs::{self, ix, Coef, Cvs, Derived, Inputs, N_STATE};
 use crate::error::{Error, Result};
-use crate::integrator::{stable_step, Etd4, Scheme, System};
+use crate::integrator::{stable_step, Scheme, Stepper, System};
 use crate::params::Params;
 use crate::pump::{self, SPEED_MAX_RPM, SPEED_MIN_RPM};
 use crate::schedule::Schedule;
@@ -204,8 +204,8 @@ struct Plant<'a> {
     u: [Inputs; 3],
     inv_h: f64,
     evals: u64,
-    /// LV pressure of the last evaluation (the step's first stage when `linear_part` is called).
-    last_p_lv: f64,
+    /// LV pressure at the step start (set by the step loop from its first stage).
+    p_lv_start: f64,
 }
 
 impl Plant<'_> {
@@ -225,9 +225,7 @@ impl Plant<'_> {
     fn eval(&mut self, t: f64, x: &[f64; N_STATE], dx: &mut [f64; N_STATE]) -> Derived {
         let k = self.stage(t);
         self.evals += 1;
-        let d = self.cvs.rhs_with(&self.p[k], &self.c[k], x, &self.u[k], dx);
-        self.last_p_lv = d.p_lv;
-        d
+        self.cvs.rhs_with(&self.p[k], &self.c[k], x, &self.u[k], dx)
     }
 }
 
@@ -247,7 +245,7 @@ impl System<N_STATE> for Plant<'_> {
         c[ix::Q_AO] = -p.r_ao * k.inv_l_ao;
         c[ix::Q_PA] = -p.r_pa * k.inv_l_pa;
         if self.u[0].pump_on {
-            let r_suc = pump::suction_resistance(p, self.last_p_lv);
+            let r_suc = pump::suction_resistance(p, self.p_lv_start);
             let slope = p.r_in + p.r_out + r_suc + p.hq_c * self.u[0].speed_rpm;
             c[ix::Q_P] = -slope * k.inv_l_pump;
         }
@@ -259,7 +257,7 @@ impl System<N_STATE> for Plant<'_> {
 /// takes those decays exactly, the fastest valve-compliance pair, `(E_up + E_down) / R_valve` with
 /// the end-systolic elastances (an upper bound of the chamber stiffness near its working volume),
 /// and the undamped inertance oscillations `sqrt((E_a + E_b) / L)` scaled to RK4's imaginary-axis
-/// bound (2.83 instead of 2.785).
+/// bound (2 sqrt 2, rounded to 2.83, instead of the real-axis 2.785: classical RK4's stability region).
 fn fastest_rate(p: &Params, scheme: Scheme) -> f64 {
     if scheme == Scheme::Etd4 {
         let lv = p.e_es_lvf;
@@ -374,7 +372,7 @@ pub fn simulate_from(
         u: [u_cur; 3],
         inv_h: 1.0 / h,
         evals: 0,
-        last_p_lv: 0.0,
+        p_lv_start: 0.0,
     };
     let mut prev: Option<(f64, f64, f64, f64)> = None; // (t, phase, p_lv, v_lv) at the previous step
     let mut new_beat: Option<Beat> = None;
@@ -385,7 +383,7 @@ pub fn simulate_from(
     // Volume added by the scheduled shifts, integrated with the scheme's own quadrature weights, so
     // the conservation check isolates the model's internal balance.
     let mut added = 0.0;
-    let mut etd = Etd4::<N_STATE>::default();
+    let mut stepper = Stepper::<N_STATE>::new(cfg.scheme);
 
     for i in 0..n_samples {
         let t_sample = t_start + i as f64 / cfg.fs;
@@ -411,6 +409,7 @@ pub fn simulate_from(
             }
             // Stage 1 at (t, x): observables for beats and recording.
             let d = plant.eval(t, &x, &mut k1);
+            plant.p_lv_start = d.p_lv;
             newton_iters_max = newton_iters_max.max(plant.cvs.last_newton_iters);
             match prev {
                 None => {
@@ -480,11 +479,7 @@ pub fn simulate_from(
                 let wq = cfg.scheme.quadrature();
                 added += h * (wq[0] * q[0] + wq[1] * q[1] + wq[2] * q[2]);
             }
-            if cfg.scheme == Scheme::Etd4 {
-                etd.step_with_k1(&mut plant, t, &mut x, h, &k1);
-            } else {
-                cfg.scheme.step_with_k1(&mut plant, t, &mut x, h, &k1);
-            }
+            stepper.step_with_k1(&mut plant, t, &mut x, h, &k1);
             if !plant.u[0].pump_on {
                 x[ix::Q_P] = 0.0;
             }

@@ -6,6 +6,7 @@ import argparse
 import json
 import math
 
+from lvadcore import _core
 from lvadcore.commands._common import add_patient_arguments, patient_from_args
 from lvadcore.errors import InvalidValueError
 from lvadcore.result import HEADLINE
@@ -22,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dt", type=float, default=None, metavar="SECONDS", help="largest integration step")
     parser.add_argument(
         "--scheme",
-        default=None,
+        default=_core.DEFAULT_SCHEME,
         choices=["etd4", "rk4", "heun", "euler"],
         help="integration scheme (default etd4: exponential RK4; docs/model.md compares them)",
     )
@@ -32,8 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     patient = patient_from_args(args)
-    kw = {} if args.scheme is None else {"scheme": args.scheme}
-    result = simulate(patient, speed=args.speed, duration=args.duration, dt=args.dt, **kw)
+    result = simulate(patient, speed=args.speed, duration=args.duration, dt=args.dt, scheme=args.scheme)
     n = result.beat_rows.shape[0]
     if args.beats < 1 or n < args.beats:
         raise InvalidValueError(
