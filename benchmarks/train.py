@@ -12,7 +12,11 @@ An epoch is one pass over the windows of a CV fold's training part of the 2400-r
 run are counted on the nominal patient's training-protocol runs at the paper's four speeds, times
 2400 runs x (folds - 1) / folds, divided by the batch size.
 
-    python benchmarks/train.py [--threads 2] [--iterations 5] [--compare] [--json FILE|-]
+--workers N also runs N spawned processes of one torch thread each at once (as `cross_validate`
+does with workers), times the same step in each, and prints the iterations per second of all of
+them together beside this process's (which runs alone, with --threads threads).
+
+    python benchmarks/train.py [--threads 2] [--iterations 5] [--compare] [--workers N] [--json FILE|-]
 """
 
 from __future__ import annotations
@@ -93,6 +97,18 @@ def make_step(engine: str, precision: str, batch: int, seed: int = 0) -> Any:
     return step
 
 
+def worker_median(job: tuple[str, str, int, int]) -> float:
+    """In a spawned process: the median step time (s) with one torch thread."""
+    engine, precision, batch, iterations = job
+    from lvadcore import train
+
+    train._deterministic(train.TrainConfig(threads=1))
+    step = make_step(engine, precision, batch)
+    step()
+    step()
+    return statistics.median(timed(step) for _ in range(iterations))
+
+
 def timed(step: Any) -> float:
     t0 = time.perf_counter()
     step()
@@ -109,6 +125,9 @@ def main() -> None:
     )
     ap.add_argument("--precision", default=None, help="TrainConfig.precision (default: TrainConfig's)")
     ap.add_argument("--compare", action="store_true", help="also time the variants side by side (ratios)")
+    ap.add_argument(
+        "--workers", type=int, default=0, metavar="N", help="also time N 1-thread processes at once (0: off)"
+    )
     ap.add_argument("--json", metavar="FILE", help="write the figures as JSON ('-': stdout, no table)")
     args = ap.parse_args()
     import torch
@@ -159,6 +178,21 @@ def main() -> None:
                     "ratio": med / ref,
                 }
             )
+    workers: dict[str, Any] | None = None
+    if args.workers > 0:
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("spawn")
+        job = (cfg.engine, cfg.precision, args.batch_size, args.iterations)
+        with ctx.Pool(args.workers) as pool:
+            meds = pool.map(worker_median, [job] * args.workers)
+        per = statistics.median(meds)
+        workers = {
+            "processes": args.workers,
+            "median_s_each": per,
+            "effective_s_per_iteration": per / args.workers,
+            "speedup_vs_this_process": it / (per / args.workers),
+        }
     wpr = windows_per_run()
     it_per_epoch = wpr * FULL_RUNS * (FOLDS - 1) / FOLDS / args.batch_size
     windows = np.random.default_rng(0).normal(4.0, 1.0, size=(1000, 600))
@@ -195,6 +229,7 @@ def main() -> None:
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs",
         "load": os.getloadavg()[0],
         "compare": compare,
+        "workers": workers,
     }
     if emit(args.json, out):
         return
@@ -212,6 +247,13 @@ def main() -> None:
         print(f"side by side, {args.iterations} interleaved repeats (ratio: median / the first's median):")
         for c in compare:
             print(f"  {c['variant']:<30} {c['median_s'] * 1e3:6.0f} ms  ratio {c['ratio']:.2f}")
+    if workers is not None:
+        print(
+            f"{workers['processes']} processes x 1 thread at once: "
+            f"{workers['median_s_each'] * 1e3:.0f} ms per iteration in each -> "
+            f"{workers['effective_s_per_iteration'] * 1e3:.0f} ms per iteration together, "
+            f"{workers['speedup_vs_this_process']:.2f}x this process's {args.threads}-thread rate"
+        )
     print(f"numpy reference: {numpy_us:.0f} us per window (batched 1000)")
     if rust_us is not None:
         print(f"Rust _core.CnnModel: {rust_us:.1f} us per window")

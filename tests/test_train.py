@@ -272,3 +272,41 @@ def test_cross_validation_resumes_finished_folds(
     other = TrainConfig(iterations=3, batch_size=32, seed=3, threads=2)
     cross_validate(cohort, "random", folds=4, config=other, max_folds=2, resume_dir=tmp_path)
     assert len(calls) == 2
+
+
+def test_parallel_folds_are_the_serial_folds(cohort: Windows, tmp_path: Path) -> None:
+    """Folds trained in two spawned processes give exactly the serial result at the same thread count,
+    and are saved for resuming as they finish."""
+    cfg = TrainConfig(iterations=4, batch_size=32, seed=5, threads=1)
+    serial = cross_validate(cohort, "patient", folds=3, config=cfg)
+    seen: list[int] = []
+    par = cross_validate(
+        cohort,
+        "patient",
+        folds=3,
+        config=cfg,
+        workers=2,
+        resume_dir=tmp_path,
+        on_fold=lambda i, m, s: seen.append(i),
+    )
+    assert sorted(seen) == [0, 1, 2]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fold_1.npz", "fold_2.npz", "fold_3.npz"]
+    np.testing.assert_array_equal(par.predicted, serial.predicted)
+    np.testing.assert_array_equal(par.fold_of, serial.fold_of)
+    assert par.fold_metrics == serial.fold_metrics
+
+
+def test_fold_workers() -> None:
+    from lvadcore.train import fold_workers
+
+    assert fold_workers(0, 10, 2) == (2, 1)  # one process per core
+    assert fold_workers(0, 10, 8) == (8, 1)
+    assert fold_workers(0, 3, 8) == (3, 2)  # no more processes than folds
+    assert fold_workers(1, 10, 2) == (1, 2)  # serial: every thread to the one fold
+    assert fold_workers(4, 10, 2) == (4, 1)
+    for bad in (-1, 1.5, True):
+        with pytest.raises(InvalidValueError, match="workers") as e:
+            fold_workers(bad, 10, 2)  # type: ignore[arg-type]
+        assert e.value.field == "workers"
+    with pytest.raises(InvalidValueError, match="workers"):
+        cross_validate(_fake(4, 1, 2), "patient", folds=2, workers=0)

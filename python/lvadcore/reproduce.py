@@ -10,8 +10,9 @@
 Each stage writes DIR/<stage>/stage.json with its fingerprint: the SHA-256 of the configuration keys
 it reads (`DEPENDS`), the fingerprints of the stages it reads from and the lvadcore version. A rerun
 skips a stage whose last run finished with the same fingerprint; a changed fingerprint clears the
-stage's directory and reruns it, and with it everything downstream. `threads` is in no fingerprint
-(the results do not depend on it). The log, with each stage's run time, is DIR/reproduce.log.
+stage's directory and reruns it, and with it everything downstream. `threads` and `cv_workers` are
+in no fingerprint (the results depend on them only through float rounding). The log, with each
+stage's run time, is DIR/reproduce.log.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import shutil
 import sys
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -308,7 +309,7 @@ def _windows(cfg: Config, root: Path) -> Any:
 
 
 def _cv(cfg: Config, root: Path, sdir: Path, progress: bool) -> dict[str, Any]:
-    from lvadcore.train import cross_validate
+    from lvadcore.train import cross_validate, fold_workers
 
     windows = _windows(cfg, root)
     log = logging.getLogger("lvadcore.reproduce")
@@ -325,16 +326,19 @@ def _cv(cfg: Config, root: Path, sdir: Path, progress: bool) -> dict[str, Any]:
             seconds,
         )
 
+    workers, per_worker = fold_workers(cfg["study"]["cv_workers"], c["folds"], threads(cfg))
+    log.info("  %d fold(s) at a time, %d torch thread(s) each", workers, per_worker)
     # Finished folds are kept in DIR/cv/folds, so an interrupted stage resumes at its next fold.
     res = cross_validate(
         windows,
         c["mode"],
         c["folds"],
         network(cfg),
-        train_config(cfg),
+        replace(train_config(cfg), threads=per_worker),
         progress=progress,
         on_fold=on_fold,
         resume_dir=sdir / "folds",
+        workers=workers,
     )
     done = res.fold_of >= 0
     np.savez_compressed(

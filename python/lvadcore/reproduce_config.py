@@ -145,6 +145,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "preset": Key(preset, "patient preset the cohorts scale (lvadcore params --preset NAME)"),
         "spread": Key(real(0.0, 1.0, hi_open=True), "each Table I parameter x U(1 - spread, 1 + spread)"),
         "threads": Key(integer(0), "worker threads for simulation and torch (0 = every core)"),
+        "cv_workers": Key(
+            integer(0),
+            "processes that train CV folds at once, each with threads / cv_workers torch threads "
+            "(0 = one per thread, at most the folds; 1 = one after another)",
+        ),
     },
     "train_cohort": {
         "patients": Key(integer(1), "training patients (the paper: 100)"),
@@ -216,7 +221,7 @@ def _paper_ffdl() -> dict[str, Any]:
 
 #: The paper's study (section II): 100 x 6 x 4 training runs, 10-fold CV with Adam 1000 x 1102, 30 x 6 tests.
 FULL: dict[str, dict[str, Any]] = {
-    "study": {"preset": "default", "spread": 0.2, "threads": 0},
+    "study": {"preset": "default", "spread": 0.2, "threads": 0, "cv_workers": 0},
     "train_cohort": {
         "patients": 100,
         "seed": 1,
@@ -248,7 +253,7 @@ FULL: dict[str, dict[str, Any]] = {
         "lr": 1e-3,
         "lr_schedule": "constant",
         "seed": 0,
-        "precision": "fp32",
+        "precision": "bf16",
     },
     "cv": {"mode": "random", "folds": 10},
     "controller": {

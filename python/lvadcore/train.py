@@ -330,14 +330,21 @@ def cross_validate(
     on_fold: Callable[[int, dict[str, float], float], None] | None = None,
     max_folds: int | None = None,
     resume_dir: str | Path | None = None,
+    workers: int = 1,
 ) -> CvResult:
     """k-fold cross-validation; `max_folds` stops after that many folds (for quick looks).
 
     With `resume_dir`, each finished fold's out-of-fold predictions are saved there
     (`fold_<i>.npz`, written atomically) under a key of the settings, the data and the split; a
     rerun with the same key loads those folds instead of training them again, so an interrupted run
-    resumes at the first unfinished fold. A fold saved under another key is trained again."""
+    resumes at the first unfinished fold. A fold saved under another key is trained again.
+
+    With `workers` > 1, that many processes train folds at once, each with `config.threads` torch
+    threads (see `fold_workers`). Each fold's weights depend on its own seed, data and thread count
+    only, so the result is the same as training those folds one after another with that thread
+    count. `on_fold` is then called as folds finish, which may be out of order."""
     cfg = config or TrainConfig()
+    _check_workers(workers, 1)
     splits = make_folds(windows, mode, folds, cfg.seed)
     rdir = Path(resume_dir) if resume_dir is not None else None
     key = _cv_key(windows, mode, folds, model_config, cfg) if rdir is not None else ""
@@ -353,28 +360,45 @@ def cross_validate(
         from tqdm.auto import tqdm
 
         outer = tqdm(total=len(todo), desc=f"{mode} folds", dynamic_ncols=True)
-    for i, (tr, va) in enumerate(todo):
-        saved = _load_fold(rdir, i, key, va) if rdir is not None else None
-        if saved is not None:
-            est, secs = saved
-        else:
-            res = fit(
-                windows.x[tr], windows.y[tr], model_config, cfg, progress=progress, desc=f"fold {i + 1}"
-            )
-            est, secs = predict(res.model, windows.x[va]), res.seconds
-            if rdir is not None:
-                _save_fold(rdir, i, key, va, est, secs)
-        predicted[va], fold_of[va] = est, i
+    done: dict[int, tuple[NDArray[np.float64], float]] = {}
+
+    def finish(i: int, est: NDArray[np.float64], secs: float, trained: bool) -> None:
+        va = todo[i][1]
+        if trained and rdir is not None:
+            _save_fold(rdir, i, key, va, est, secs)
+        done[i] = (est, secs)
         m = agreement(est, windows.y[va])
-        metrics.append(m)
-        seconds.append(secs)
         if on_fold is not None:
             on_fold(i, m, secs)
         if outer is not None:
             outer.update(1)
             outer.set_postfix(rmse=f"{m['rmse']:.3f}", r=f"{m['r']:.3f}")
-    if outer is not None:
-        outer.close()
+
+    pending = []
+    for i, (_, va) in enumerate(todo):
+        saved = _load_fold(rdir, i, key, va) if rdir is not None else None
+        if saved is not None:
+            finish(i, *saved, trained=False)
+        else:
+            pending.append(i)
+    try:
+        if workers > 1 and len(pending) > 1:
+            _train_folds_parallel(windows, todo, pending, model_config, cfg, workers, finish)
+        else:
+            for i in pending:
+                tr, va = todo[i]
+                res = fit(
+                    windows.x[tr], windows.y[tr], model_config, cfg, progress=progress, desc=f"fold {i + 1}"
+                )
+                finish(i, predict(res.model, windows.x[va]), res.seconds, trained=True)
+    finally:
+        if outer is not None:
+            outer.close()
+    for i, (_, va) in enumerate(todo):
+        est, secs = done[i]
+        predicted[va], fold_of[va] = est, i
+        metrics.append(agreement(est, windows.y[va]))
+        seconds.append(secs)
     return CvResult(
         mode=mode,
         folds=folds,
@@ -385,6 +409,89 @@ def cross_validate(
         fold_seconds=seconds,
         config={"train": dataclasses.asdict(cfg), "model": (model_config or CnnConfig()).to_dict()},
     )
+
+
+def _check_workers(value: object, lo: int) -> None:
+    if not (isinstance(value, int) and not isinstance(value, bool) and value >= lo):
+        zero = ", 0 = one per core" if lo == 0 else ""
+        raise InvalidValueError(
+            f"invalid value for 'workers': {value!r} (allowed: an integer >= {lo}{zero})",
+            field="workers",
+            value=repr(value),
+            allowed=f"integer >= {lo}",
+        )
+
+
+def fold_workers(requested: int, folds: int, threads: int) -> tuple[int, int]:
+    """(processes, torch threads each) for training `folds` folds on `threads` cores.
+
+    `requested` 0 means one process per core, at most one per fold. Small convolutions do not keep
+    two threads of one process busy: on this project's 2-core CPU, two 1-thread processes trained
+    1.27x more iterations per second than one 2-thread process (bf16, batch 1102, 224k windows of
+    the paper's set: 317-332 ms per iteration in each process against 204 ms; see
+    `benchmarks/train.py --workers 2`)."""
+    _check_workers(requested, 0)
+    n = max(1, min(requested or threads, folds))
+    return n, max(1, threads // n)
+
+
+def _train_folds_parallel(
+    windows: Windows,
+    todo: list[tuple[NDArray[np.int64], NDArray[np.int64]]],
+    pending: list[int],
+    model_config: CnnConfig | None,
+    cfg: TrainConfig,
+    workers: int,
+    finish: Callable[[int, NDArray[np.float64], float, bool], None],
+) -> None:
+    """Train the `pending` folds in `workers` spawned processes; the windows reach them as one
+    memory-mapped .npy file (no copy per task). A fold that fails stops the run after the folds
+    already running have finished and been saved."""
+    import multiprocessing
+    import tempfile
+    from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+
+    with tempfile.TemporaryDirectory(prefix="lvadcore-cv-") as tmp:
+        xpath = Path(tmp) / "x.npy"
+        np.save(xpath, np.ascontiguousarray(windows.x, dtype=np.float32))
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            futures: dict[Future[tuple[NDArray[np.float64], float]], int] = {
+                pool.submit(
+                    _fold_task, str(xpath), np.asarray(windows.y), todo[i][0], todo[i][1], model_config, cfg
+                ): i
+                for i in pending
+            }
+            error: BaseException | None = None
+            while futures:
+                finished, _ = wait(futures, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    i = futures.pop(fut)
+                    try:
+                        est, secs = fut.result()
+                    except BaseException as exc:  # re-raised below, after the running folds end
+                        if error is None:
+                            error = exc
+                            for other in futures:
+                                other.cancel()
+                        continue
+                    finish(i, est, secs, True)
+            if error is not None:
+                raise error
+
+
+def _fold_task(
+    xpath: str,
+    y: NDArray[np.float32],
+    tr: NDArray[np.int64],
+    va: NDArray[np.int64],
+    model_config: CnnConfig | None,
+    cfg: TrainConfig,
+) -> tuple[NDArray[np.float64], float]:
+    """One fold in a worker process: fit on `tr`, predict `va` (the same as the serial loop)."""
+    x = np.load(xpath, mmap_mode="r")
+    res = fit(np.asarray(x[tr]), y[tr], model_config, cfg)
+    return predict(res.model, np.asarray(x[va])), res.seconds
 
 
 def _cv_key(windows: Windows, mode: str, folds: int, model_config: CnnConfig | None, cfg: TrainConfig) -> str:
@@ -448,6 +555,7 @@ __all__ = [
     "TrainConfig",
     "cross_validate",
     "fit",
+    "fold_workers",
     "make_folds",
     "predict",
     "resolved_engine",

@@ -53,7 +53,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=["fp32", "bf16"],
         help="training arithmetic: fp32 (default) or bf16 autocast (about 2x faster on AVX-512/AMX CPUs)",
     )
-    parser.add_argument("--threads", type=int, default=2, help="torch threads (2)")
+    parser.add_argument("--threads", type=int, default=2, help="torch threads in all (2)")
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        metavar="N",
+        help="processes that train CV folds at once, each with threads / N torch threads "
+        "(1, the default: folds one after another; 0: one per thread)",
+    )
     parser.add_argument(
         "--t-pump-on",
         type=float,
@@ -99,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         from lvadcore import export
         from lvadcore.metrics import agreement, table
-        from lvadcore.train import TrainConfig, cross_validate, fit, predict
+        from lvadcore.train import TrainConfig, cross_validate, fit, fold_workers, predict
     except ImportError as e:
         raise InvalidValueError(
             f"lvadcore train needs torch and safetensors ({e}); install them: pip install 'lvadcore[train]'",
@@ -112,6 +120,7 @@ def run(args: argparse.Namespace) -> int:
     from lvadcore.windows import WindowSettings, load_cohort
 
     # Every argument is checked before anything is written.
+    workers, per_worker = fold_workers(args.workers, args.folds if args.cv != "none" else 1, args.threads)
     cfg = TrainConfig(
         iterations=args.iterations,
         batch_size=args.batch_size,
@@ -174,7 +183,8 @@ def run(args: argparse.Namespace) -> int:
             windows,
             args.cv,
             args.folds,
-            config=cfg,
+            config=dataclasses.replace(cfg, threads=per_worker),
+            workers=workers,
             progress=not args.no_progress,
             on_fold=on_fold,
             max_folds=args.max_folds,
