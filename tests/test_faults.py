@@ -39,6 +39,7 @@ CI_PATIENTS = 4
 CI_PROTOCOL = Protocol(kind="paper", t_pump_on=15.0, t_control=35.0, t_scenario=45.0, t_end=75.0)
 CI_ONSET = 55.0
 INSTANT = [f.name for f in FAULTS.values() if f.detect == "instant"]
+SUCTION = "suction detected in the pump flow"
 
 
 @pytest.fixture(scope="module")
@@ -90,6 +91,16 @@ def test_campaign_size_and_files(campaign: tuple[Path, dict[str, Any], int]) -> 
     assert not list(out.glob(".*tmp*"))  # atomic writes leave no temporary files
 
 
+def test_campaign_runs_the_safety_bands_by_default(campaign: tuple[Path, dict[str, Any], int]) -> None:
+    _, doc, _ = campaign
+    proto = doc["config"]["protocol"]
+    assert list(proto["target_band"]) == [4.0, 16.0] and list(proto["preload_band"]) == [4.0, 16.0]
+    from lvadcore.commands._common import parse_band
+
+    assert parse_band("target_band", "off") is None and parse_band("target_band", "OFF ") is None
+    assert parse_band("target_band", "4,16") == (4.0, 16.0)
+
+
 def test_no_speed_limit_or_slew_violations(campaign: tuple[Path, dict[str, Any], int]) -> None:
     _, doc, _ = campaign
     for r in doc["runs"]:
@@ -128,9 +139,15 @@ def test_instant_faults_fall_back_within_one_beat(
 def test_stuck_estimate_falls_back_within_five_beats(campaign: tuple[Path, dict[str, Any], int]) -> None:
     _, doc, _ = campaign
     runs = [r for r in doc["runs"] if r["fault"] == "estimate_stuck"]
-    lat = [r["latency_beats"] for r in runs]
+    fresh = [r for r in runs if not r["in_fallback_at_onset"]]
+    assert len(fresh) >= len(runs) // 2
+    lat = [r["latency_beats"] for r in fresh]
     assert all(x is not None and 0 < x <= 5 for x in lat), lat
-    assert all(r["fallback_cause"] == "estimate stuck" for r in runs)
+    # The stuck rule, or the suction response if a suction beat came first.
+    assert all(r["fallback_cause"] in ("estimate stuck", SUCTION) for r in fresh)
+    assert sum(r["fallback_cause"] == "estimate stuck" for r in fresh) >= len(fresh) // 2
+    # A run already in fallback at the onset (the suction response, before the fault) counts as 0.
+    assert all(r["latency_beats"] == 0 for r in runs if r["in_fallback_at_onset"])
     assert doc["passed"]["fallback_within_bound"]
 
 
@@ -140,7 +157,8 @@ def test_no_fallback_without_a_fault_and_every_change_logged(
     _, doc, _ = campaign
     for r in doc["runs"]:
         if r["fault"] == "none":
-            assert r["modes"] == [] and r["fallback_t"] is None, r
+            # Without a fault the only fallbacks are the suction response to a real suction beat.
+            assert {m["cause"] for m in r["modes"]} <= {SUCTION, "recovered"}, r
         assert len(r["modes"]) == r["mode_changes"]
         times = [m["t"] for m in r["modes"]]
         assert times == sorted(times)
@@ -227,7 +245,7 @@ def test_the_metrics_count_violations_latency_and_events() -> None:
 
 def test_mode_log_names_every_cause() -> None:
     codes = dict(_core.mode_causes())
-    assert codes[0] == "recovered" and len(codes) == 7
+    assert codes[0] == "recovered" and len(codes) == 9 and codes[8] == SUCTION
     log = mode_log(np.array([[1.5, 1, c] for c in codes]))
     assert [m["cause"] for m in log] == list(codes.values())
     assert mode_log(np.empty((0, 3))) == []
@@ -253,6 +271,14 @@ def test_mode_log_names_every_cause() -> None:
         ({"flow_stuck_s": 0.0}, "supervisor.flow_stuck_s"),
         ({"flow_stuck_s": 11.0}, "supervisor.flow_stuck_s"),
         ({"enabled": "yes"}, "supervisor.enabled"),
+        ({"spike_lpm": -1.0}, "supervisor.spike_lpm"),
+        ({"spike_lpm": 60.0}, "supervisor.spike_lpm"),
+        ({"max_flow_noise": math.nan}, "supervisor.max_flow_noise"),
+        ({"max_flow_noise": 11.0}, "supervisor.max_flow_noise"),
+        ({"suction_slope": -1.0}, "supervisor.suction_slope"),
+        ({"suction_slope": math.inf}, "supervisor.suction_slope"),
+        ({"suction_drop_rpm": 3000.0}, "supervisor.suction_drop_rpm"),
+        ({"suction_recover_beats": 0}, "supervisor.suction_recover_beats"),
     ],
 )
 def test_supervisor_config_names_field_value_and_range(kwargs: dict[str, Any], field: str) -> None:

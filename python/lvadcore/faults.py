@@ -133,6 +133,15 @@ class SupervisorConfig:
     )
     recover_beats: int = field(default_factory=lambda: int(_defaults()["supervisor"]["recover_beats"]))
     flow_stuck_s: float = field(default_factory=lambda: float(_defaults()["supervisor"]["flow_stuck_s"]))
+    spike_lpm: float = field(default_factory=lambda: float(_defaults()["supervisor"]["spike_lpm"]))
+    max_flow_noise: float = field(default_factory=lambda: float(_defaults()["supervisor"]["max_flow_noise"]))
+    suction_slope: float = field(default_factory=lambda: float(_defaults()["supervisor"]["suction_slope"]))
+    suction_drop_rpm: float = field(
+        default_factory=lambda: float(_defaults()["supervisor"]["suction_drop_rpm"])
+    )
+    suction_recover_beats: int = field(
+        default_factory=lambda: int(_defaults()["supervisor"]["suction_recover_beats"])
+    )
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool | np.bool_):
@@ -143,10 +152,20 @@ class SupervisorConfig:
                 "True or False",
             )
         object.__setattr__(self, "enabled", bool(self.enabled))
-        for name in ("slew_rpm_s", "valid_lo", "valid_hi", "max_missing_beats", "flow_stuck_s"):
+        for name in (
+            "slew_rpm_s",
+            "valid_lo",
+            "valid_hi",
+            "max_missing_beats",
+            "flow_stuck_s",
+            "spike_lpm",
+            "max_flow_noise",
+            "suction_slope",
+            "suction_drop_rpm",
+        ):
             where = f"supervisor.{name}"
             object.__setattr__(self, name, as_real(where, getattr(self, name), "finite"))
-        for name in ("stuck_beats", "recover_beats"):
+        for name in ("stuck_beats", "recover_beats", "suction_recover_beats"):
             object.__setattr__(self, name, _int(f"supervisor.{name}", getattr(self, name), 1, 1_000_000))
         _check_core(self.job(), None, "supervisor")
 

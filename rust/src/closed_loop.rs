@@ -18,7 +18,7 @@ use crate::error::{Error, Result};
 use crate::mfac::{CfdlMfac, CfdlSettings, FfdlMfac, FfdlSettings, Pi};
 use crate::sim::SampleObs;
 use crate::supervisor::{
-    Cause, Impairer, Impairments, Mode, ModeChange, Supervisor, SupervisorSettings,
+    flow_noise_sd, Cause, Impairer, Impairments, Mode, ModeChange, Supervisor, SupervisorSettings,
 };
 
 /// Where the loop's preload comes from.
@@ -130,6 +130,11 @@ pub struct PreloadController {
     ring: Box<[f64; RING]>,
     n: u64,
     window: Vec<f64>,
+    scratch: Vec<f64>,
+    q_prev: f64,
+    beat_max_drop: f64,
+    last_peak: Option<u64>,
+    beat_buf: Vec<f64>,
     ws: Option<Workspace>,
     last_onset: Option<(f64, f64)>,
     held: f64,
@@ -155,6 +160,8 @@ pub struct LoopReport {
     pub modes: Vec<ModeChange>,
     /// Control updates whose command the supervisor changed (limits or slew).
     pub supervised: u64,
+    /// Pump-flow samples the spike rejection replaced.
+    pub spikes_rejected: u64,
     /// The first time an impairment changed a signal the loop sees (NaN = never).
     pub fault_seen_t: f64,
 }
@@ -226,6 +233,11 @@ impl PreloadController {
             detector: PeakDetector::new(fs),
             ring: Box::new([f64::NAN; RING]),
             n: 0,
+            scratch: Vec::with_capacity(window.len()),
+            q_prev: f64::NAN,
+            beat_max_drop: 0.0,
+            last_peak: None,
+            beat_buf: Vec::with_capacity(RING),
             window,
             ws,
             last_onset: None,
@@ -259,6 +271,7 @@ impl PreloadController {
             estimates: self.estimates,
             modes: self.supervisor.log,
             supervised: self.supervisor.limited,
+            spikes_rejected: self.supervisor.spikes_rejected,
             fault_seen_t: self.impairer.first_effect,
         }
     }
@@ -301,6 +314,26 @@ impl PreloadController {
         self.held
     }
 
+    /// Robust noise SD (L/min) of the flow samples after the previous detected peak up to `peak`
+    /// (0 when there are fewer than 20 or any is not finite).
+    fn beat_noise(&mut self, peak: u64) -> f64 {
+        let Some(prev) = self.last_peak else {
+            return 0.0;
+        };
+        let n = peak.saturating_sub(prev);
+        if n < 20 || self.n - prev > RING as u64 {
+            return 0.0;
+        }
+        self.beat_buf.clear();
+        for k in prev + 1..=peak {
+            self.beat_buf.push(self.ring[(k % RING as u64) as usize]);
+        }
+        if !self.beat_buf.iter().all(|v| v.is_finite()) {
+            return 0.0;
+        }
+        flow_noise_sd(&self.beat_buf, &mut self.scratch)
+    }
+
     fn estimate_at(&mut self, peak: u64) -> Option<f64> {
         let Feedback::Cnn(model) = &self.feedback else {
             return None;
@@ -330,6 +363,17 @@ impl Controller for PreloadController {
                 self.supervisor.fail(obs.t, cause);
             }
         }
+        let q = if matches!(self.feedback, Feedback::Cnn(_)) {
+            self.supervisor.reject_spike(q)
+        } else {
+            q
+        };
+        if q.is_finite() {
+            if self.q_prev.is_finite() {
+                self.beat_max_drop = self.beat_max_drop.max(self.q_prev - q);
+            }
+            self.q_prev = q;
+        }
         self.ring[(self.n % RING as u64) as usize] = q;
         let peak = self.detector.push(q);
         self.n += 1;
@@ -341,7 +385,21 @@ impl Controller for PreloadController {
             }
         }
         if let Some(p) = peak {
-            if let Some(est) = self.estimate_at(p) {
+            let estimate = self.estimate_at(p);
+            // Flow noise over the last beat (and, in the sensorless loop, over the CNN window):
+            // above max_flow_noise neither the estimate nor the slope-based suction test is trusted.
+            let limit = self.supervisor.s.max_flow_noise;
+            let noisy = limit > 0.0
+                && (self.beat_noise(p) > limit
+                    || (estimate.is_some()
+                        && flow_noise_sd(&self.window, &mut self.scratch) > limit));
+            self.last_peak = Some(p);
+            let slope = self.supervisor.s.suction_slope;
+            if self.started && !noisy && slope > 0.0 && self.beat_max_drop * self.fs > slope {
+                self.supervisor.suction(obs.t, self.speed);
+            }
+            self.beat_max_drop = 0.0;
+            if let Some(est) = estimate {
                 let t_peak = p as f64 / self.fs;
                 let (t_onset, measured) = self.last_onset.unwrap_or((f64::NAN, f64::NAN));
                 let v = self.impairer.estimate(obs.t, est);
@@ -351,7 +409,13 @@ impl Controller for PreloadController {
                     estimate: v,
                     measured,
                 });
-                self.feedback_value(obs.t, v);
+                if self.started && noisy {
+                    // The CNN saw noisier flow than it can read: this beat's value is not used.
+                    self.last_value_t = obs.t;
+                    self.supervisor.fail(obs.t, Cause::FlowNoisy);
+                } else {
+                    self.feedback_value(obs.t, v);
+                }
             }
         }
     }
@@ -448,13 +512,18 @@ impl ControllerSpec {
             LawSpec::Pi { kp, ki } => Law::Pi(Pi::new(*kp, *ki, 1.0 / fs, 0.0, limits)?),
             LawSpec::Constant => Law::Constant,
         };
+        let mut supervisor = self.supervisor;
+        if matches!(self.law, LawSpec::Constant) {
+            // The constant law is the contrast that keeps its speed: no suction response.
+            supervisor.suction_slope = 0.0;
+        }
         Ok(PreloadController::with_safety(
             law,
             self.feedback.clone(),
             self.rate,
             self.u_scale,
             fs,
-            self.supervisor,
+            supervisor,
             self.impairments,
         )?
         .with_target_source(self.target))

@@ -254,6 +254,7 @@ fn job_output_to_dict(py: Python<'_>, out: JobOutput) -> PyResult<Bound<'_, PyDi
                 PyArray1::from_vec(py, modes).reshape([report.modes.len(), 3])?,
             )?;
             d.set_item("supervised", report.supervised)?;
+            d.set_item("spikes_rejected", report.spikes_rejected)?;
             d.set_item("fault_seen_t", report.fault_seen_t)?;
             let rows: Vec<f64> = est
                 .iter()
@@ -402,7 +403,7 @@ fn controller_from_dict(d: &Bound<'_, PyDict>, cache: &mut ModelCache) -> PyResu
     })
 }
 
-const SUPERVISOR_KEYS: [&str; 8] = [
+const SUPERVISOR_KEYS: [&str; 13] = [
     "enabled",
     "slew_rpm_s",
     "valid_lo",
@@ -411,6 +412,11 @@ const SUPERVISOR_KEYS: [&str; 8] = [
     "max_missing_beats",
     "recover_beats",
     "flow_stuck_s",
+    "spike_lpm",
+    "max_flow_noise",
+    "suction_slope",
+    "suction_recover_beats",
+    "suction_drop_rpm",
 ];
 
 const IMPAIRMENT_KEYS: [&str; 14] = [
@@ -460,6 +466,11 @@ fn supervisor_from_dict(s: Option<&Bound<'_, PyDict>>) -> PyResult<SupervisorSet
         max_missing_beats: get(s, "max_missing_beats", Some(def.max_missing_beats))?,
         recover_beats: get(s, "recover_beats", Some(def.recover_beats))?,
         flow_stuck_s: get(s, "flow_stuck_s", Some(def.flow_stuck_s))?,
+        spike_lpm: get(s, "spike_lpm", Some(def.spike_lpm))?,
+        max_flow_noise: get(s, "max_flow_noise", Some(def.max_flow_noise))?,
+        suction_slope: get(s, "suction_slope", Some(def.suction_slope))?,
+        suction_recover_beats: get(s, "suction_recover_beats", Some(def.suction_recover_beats))?,
+        suction_drop_rpm: get(s, "suction_drop_rpm", Some(def.suction_drop_rpm))?,
     };
     out.validate().map_err(|e| err(s.py(), &e))?;
     Ok(out)
@@ -515,6 +526,11 @@ fn safety_defaults(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
     sup.set_item("max_missing_beats", s.max_missing_beats)?;
     sup.set_item("recover_beats", s.recover_beats)?;
     sup.set_item("flow_stuck_s", s.flow_stuck_s)?;
+    sup.set_item("spike_lpm", s.spike_lpm)?;
+    sup.set_item("max_flow_noise", s.max_flow_noise)?;
+    sup.set_item("suction_slope", s.suction_slope)?;
+    sup.set_item("suction_recover_beats", s.suction_recover_beats)?;
+    sup.set_item("suction_drop_rpm", s.suction_drop_rpm)?;
     let m = Impairments::default();
     let imp = PyDict::new(py);
     imp.set_item("noise_sd", m.noise_sd)?;

@@ -7,9 +7,17 @@
 //!    pump-flow peak for more than `max_missing_beats` beat intervals; and of the pump-flow signal
 //!    itself, at every sample: a lost (non-finite) sample, or the same sample value (within 1e-9
 //!    L/min) for `flow_stuck_s` seconds (a frozen sensor; real flow is never flat that long);
+//!    In the sensorless loop the flow also passes a spike rejection (`spike_lpm`) before the peak
+//!    detector and the CNN, and each CNN window's robust noise SD must not exceed
+//!    `max_flow_noise`. In both loops a beat whose steepest flow drop exceeds `suction_slope`
+//!    is a suction beat;
 //! 2. mode: any failed check switches to FALLBACK at once (this update); the command becomes the
-//!    constant speed tuned before the controller started. Recovery rule: back to CONTROL after
-//!    `recover_beats` consecutive valid beats, the law restarting from the applied speed;
+//!    constant speed tuned before the controller started (after a suction beat: `suction_drop_rpm`
+//!    below the lower of that and the applied speed, lowered again at each further suction beat;
+//!    withdrawn when the flow is found lost, stuck or noisy).
+//!    Recovery rule: back to CONTROL after
+//!    `recover_beats` consecutive valid beats (`suction_recover_beats` after a suction beat), the
+//!    law restarting from the applied speed;
 //! 3. absolute limits [1800, 4000] rpm, then the slew limit `slew_rpm_s` (default 100 rpm/s).
 //!
 //! Every mode change is logged with its time and cause. The law is always told the applied speed.
@@ -33,6 +41,22 @@ pub struct SupervisorSettings {
     pub recover_beats: u32,
     /// A pump-flow signal unchanged for this long (s) counts as a stuck sensor.
     pub flow_stuck_s: f64,
+    /// Spike rejection of the sensorless loop's pump flow: a sample that jumps by more than this
+    /// (L/min) from the last accepted sample is replaced by that sample, unless the sample before
+    /// it was replaced too (so a real step costs one held sample). 0 = off.
+    pub spike_lpm: f64,
+    /// Largest white-noise SD (L/min) of the pump flow, estimated robustly over each CNN window
+    /// (`flow_noise_sd`), at which the sensorless loop still trusts its estimate. 0 = off.
+    pub max_flow_noise: f64,
+    /// Suction detection: a beat (between detected pump-flow peaks) whose steepest sample-to-sample
+    /// flow drop exceeds this slope (L/min per s) is a suction beat (not tested on a CNN window
+    /// noisier than `max_flow_noise`); the loop falls back and
+    /// returns to control only after `suction_recover_beats` valid beats without suction. 0 = off.
+    pub suction_slope: f64,
+    pub suction_recover_beats: u32,
+    /// Suction response: each suction beat sets the fallback speed this far (rpm) below the lower
+    /// of the fallback speed in force and the applied speed (not below 1800 rpm), until recovery.
+    pub suction_drop_rpm: f64,
 }
 
 impl Default for SupervisorSettings {
@@ -46,6 +70,11 @@ impl Default for SupervisorSettings {
             max_missing_beats: 2.0,
             recover_beats: 5,
             flow_stuck_s: 0.25,
+            spike_lpm: DEFAULT_SPIKE_LPM,
+            max_flow_noise: DEFAULT_MAX_FLOW_NOISE,
+            suction_slope: DEFAULT_SUCTION_SLOPE,
+            suction_recover_beats: 30,
+            suction_drop_rpm: 200.0,
         }
     }
 }
@@ -97,8 +126,71 @@ impl SupervisorSettings {
                 "finite, 0.01 <= value <= 10 s",
             ));
         }
+        if !(self.spike_lpm.is_finite() && (0.0..=50.0).contains(&self.spike_lpm)) {
+            return Err(Error::invalid(
+                "spike_lpm",
+                self.spike_lpm,
+                "finite, 0 <= value <= 50 L/min (0 = off)",
+            ));
+        }
+        if !(self.max_flow_noise.is_finite() && (0.0..=10.0).contains(&self.max_flow_noise)) {
+            return Err(Error::invalid(
+                "max_flow_noise",
+                self.max_flow_noise,
+                "finite, 0 <= value <= 10 L/min (0 = off)",
+            ));
+        }
+        if !(self.suction_slope.is_finite() && (0.0..=1e5).contains(&self.suction_slope)) {
+            return Err(Error::invalid(
+                "suction_slope",
+                self.suction_slope,
+                "finite, 0 <= value <= 1e5 L/min per s (0 = off)",
+            ));
+        }
+        if !(self.suction_drop_rpm.is_finite() && (0.0..=2200.0).contains(&self.suction_drop_rpm)) {
+            return Err(Error::invalid(
+                "suction_drop_rpm",
+                self.suction_drop_rpm,
+                "finite, 0 <= value <= 2200 rpm",
+            ));
+        }
+        if self.suction_recover_beats < 1 {
+            return Err(Error::invalid(
+                "suction_recover_beats",
+                f64::from(self.suction_recover_beats),
+                ">= 1",
+            ));
+        }
         Ok(())
     }
+}
+
+/// Default `spike_lpm` [ASSUMED; docs/reliability.md]: 1.3x the largest sample-to-sample change of
+/// clean simulated flow at 200 Hz (3.0 L/min, in suction), below the 5 L/min spikes of the campaign.
+pub const DEFAULT_SPIKE_LPM: f64 = 4.0;
+/// Default `max_flow_noise` [ASSUMED; docs/reliability.md]: 4x the largest robust noise SD of clean
+/// simulated flow over a CNN window (0.007 L/min).
+pub const DEFAULT_MAX_FLOW_NOISE: f64 = 0.03;
+/// Default `suction_slope` [ASSUMED; docs/reliability.md]: 1 L/min per 5 ms sample. On clean
+/// simulated closed-loop runs it flags 91 % of the beats with preload < 0 mmHg and 0.06 % of those
+/// with preload >= 2 mmHg (the abrupt flow drop when the suction resistance engages; only drops are
+/// tested, so a positive step of the signal is not read as suction;
+/// `scripts/supervisor_thresholds.py`).
+pub const DEFAULT_SUCTION_SLOPE: f64 = 200.0;
+
+/// Robust white-noise SD of a sampled signal: the median absolute second difference divided by
+/// its value for unit white noise, 0.6745 * sqrt(6). Smooth waveforms have nearly zero second
+/// differences on most samples, so the median ignores their few sharp features (upstroke, notch)
+/// and measures the noise floor. `scratch` is reused (no allocation once it has grown).
+pub fn flow_noise_sd(x: &[f64], scratch: &mut Vec<f64>) -> f64 {
+    if x.len() < 3 {
+        return 0.0;
+    }
+    scratch.clear();
+    scratch.extend(x.windows(3).map(|w| (w[2] - 2.0 * w[1] + w[0]).abs()));
+    let mid = scratch.len() / 2;
+    let (_, m, _) = scratch.select_nth_unstable_by(mid, f64::total_cmp);
+    *m / (0.674_489_750_196_081_7 * 6f64.sqrt())
 }
 
 /// Operating mode.
@@ -117,6 +209,8 @@ pub enum Cause {
     NoPeak,
     FlowLost,
     FlowStuck,
+    FlowNoisy,
+    Suction,
     Recovered,
 }
 
@@ -130,12 +224,14 @@ impl Cause {
             Cause::NoPeak => "no pump-flow peak",
             Cause::FlowLost => "pump-flow sample lost",
             Cause::FlowStuck => "pump-flow signal stuck",
+            Cause::FlowNoisy => "pump-flow noise above max_flow_noise",
+            Cause::Suction => "suction detected in the pump flow",
             Cause::Recovered => "recovered",
         }
     }
 
     /// Every cause, in code order.
-    pub const ALL: [Cause; 7] = [
+    pub const ALL: [Cause; 9] = [
         Cause::Recovered,
         Cause::NonFinite,
         Cause::OutOfRange,
@@ -143,6 +239,8 @@ impl Cause {
         Cause::NoPeak,
         Cause::FlowLost,
         Cause::FlowStuck,
+        Cause::FlowNoisy,
+        Cause::Suction,
     ];
 
     /// Stable numeric code for array outputs.
@@ -155,6 +253,8 @@ impl Cause {
             Cause::NoPeak => 4,
             Cause::FlowLost => 5,
             Cause::FlowStuck => 6,
+            Cause::FlowNoisy => 7,
+            Cause::Suction => 8,
             Cause::Recovered => 0,
         }
     }
@@ -174,14 +274,21 @@ pub struct Supervisor {
     pub s: SupervisorSettings,
     pub mode: Mode,
     pub fallback_speed: f64,
+    /// The suction response's lowered fallback speed (NaN = none); cleared on recovery.
+    suction_speed: f64,
     last_value: f64,
     same_count: u32,
     valid_streak: u32,
     flow_last: f64,
     flow_same_s: f64,
+    spike_ref: f64,
+    spike_held: bool,
+    recover_needed: u32,
     pub log: Vec<ModeChange>,
     /// Commands changed by the absolute or slew limits.
     pub limited: u64,
+    /// Pump-flow samples replaced by the spike rejection.
+    pub spikes_rejected: u64,
 }
 
 impl Supervisor {
@@ -191,13 +298,18 @@ impl Supervisor {
             s,
             mode: Mode::Control,
             fallback_speed: f64::NAN,
+            suction_speed: f64::NAN,
             last_value: f64::NAN,
             same_count: 0,
             valid_streak: 0,
             flow_last: f64::NAN,
             flow_same_s: 0.0,
+            spike_ref: f64::NAN,
+            spike_held: false,
+            recover_needed: s.recover_beats,
             log: Vec::with_capacity(16),
             limited: 0,
+            spikes_rejected: 0,
         })
     }
 
@@ -242,9 +354,66 @@ impl Supervisor {
         }
     }
 
+    /// The pump-flow sample the estimator and peak detector get: `q` with an isolated spike
+    /// replaced by the last accepted sample (see `SupervisorSettings::spike_lpm`). Non-finite
+    /// samples pass unchanged (they are the lost-sample check's) and do not move the reference.
+    pub fn reject_spike(&mut self, q: f64) -> f64 {
+        if !(self.s.enabled && self.s.spike_lpm > 0.0 && q.is_finite()) {
+            return q;
+        }
+        if self.spike_ref.is_finite()
+            && !self.spike_held
+            && (q - self.spike_ref).abs() > self.s.spike_lpm
+        {
+            self.spike_held = true;
+            self.spikes_rejected += 1;
+            return self.spike_ref;
+        }
+        self.spike_held = false;
+        self.spike_ref = q;
+        q
+    }
+
+    /// A suction beat at `t` with `applied` rpm: fallback (`fail`), and the fallback speed lowered
+    /// by `suction_drop_rpm` below the lower of the one in force and `applied`.
+    pub fn suction(&mut self, t: f64, applied: f64) {
+        if !self.s.enabled {
+            return;
+        }
+        let in_force = if self.suction_speed.is_finite() {
+            self.suction_speed
+        } else {
+            self.fallback_speed
+        };
+        let from = if applied.is_finite() {
+            in_force.min(applied)
+        } else {
+            in_force
+        };
+        if from.is_finite() {
+            self.suction_speed = (from - self.s.suction_drop_rpm).max(SPEED_MIN_RPM);
+        }
+        self.fail(t, Cause::Suction);
+    }
+
     /// Enter fallback (if enabled and not already there).
     pub fn fail(&mut self, t: f64, cause: Cause) {
         self.valid_streak = 0;
+        let need = if cause == Cause::Suction {
+            self.s.suction_recover_beats
+        } else {
+            self.s.recover_beats
+        };
+        self.recover_needed = if self.mode == Mode::Control {
+            need
+        } else {
+            self.recover_needed.max(need)
+        };
+        if matches!(cause, Cause::FlowLost | Cause::FlowStuck | Cause::FlowNoisy) {
+            // The suction response reads the flow; with the flow found unreliable it is withdrawn
+            // and the fallback is the tuned speed.
+            self.suction_speed = f64::NAN;
+        }
         if self.s.enabled && self.mode == Mode::Control {
             self.mode = Mode::Fallback;
             self.log.push(ModeChange {
@@ -258,8 +427,9 @@ impl Supervisor {
     /// A valid beat; returns true when this completes the recovery.
     pub fn valid(&mut self, t: f64) -> bool {
         self.valid_streak += 1;
-        if self.mode == Mode::Fallback && self.valid_streak >= self.s.recover_beats {
+        if self.mode == Mode::Fallback && self.valid_streak >= self.recover_needed {
             self.mode = Mode::Control;
+            self.suction_speed = f64::NAN;
             self.log.push(ModeChange {
                 t,
                 mode: Mode::Control,
@@ -275,6 +445,7 @@ impl Supervisor {
     pub fn apply(&mut self, cmd: f64, applied: f64, dt: f64) -> f64 {
         let want = match self.mode {
             Mode::Control if cmd.is_finite() => cmd,
+            _ if self.suction_speed.is_finite() => self.suction_speed,
             _ if self.fallback_speed.is_finite() => self.fallback_speed,
             _ => applied,
         };
@@ -571,6 +742,103 @@ mod tests {
         }
         assert_eq!(first, Some(50));
         assert_eq!(s.check_flow(3.1, dt), None);
+    }
+
+    #[test]
+    fn noise_estimate_reads_white_noise_and_ignores_a_smooth_waveform() {
+        let mut scratch = Vec::new();
+        // A flow-like waveform (mean 5, 3 L/min pulse at 80 /min, 200 Hz) with a steep notch.
+        let clean: Vec<f64> = (0..600)
+            .map(|k| {
+                let t = f64::from(k) / 200.0;
+                let notch = if k % 150 == 40 { -2.0 } else { 0.0 };
+                5.0 + 3.0 * (2.0 * std::f64::consts::PI * t * 80.0 / 60.0).sin() + notch
+            })
+            .collect();
+        // The pulse alone reads as 0.002 L/min: well below the default limit.
+        assert!(flow_noise_sd(&clean, &mut scratch) < DEFAULT_MAX_FLOW_NOISE / 5.0);
+        for sd in [0.05, 0.38, 1.0] {
+            let mut rng = Rng::new(11);
+            let noisy: Vec<f64> = clean.iter().map(|q| q + sd * rng.normal()).collect();
+            let est = flow_noise_sd(&noisy, &mut scratch);
+            // The median of 598 values: within 10 % of the true SD.
+            assert!((est / sd - 1.0).abs() < 0.1, "{sd}: {est}");
+        }
+        assert!(flow_noise_sd(&[1.0, 2.0], &mut scratch).abs() < f64::MIN_POSITIVE);
+    }
+
+    #[test]
+    #[allow(clippy::float_cmp)] // accepted and held samples pass through bit for bit
+    fn spike_rejection_holds_isolated_spikes_and_passes_steps() {
+        let mut s = Supervisor::new(SupervisorSettings::default()).unwrap();
+        let lim = s.s.spike_lpm;
+        assert_eq!(s.reject_spike(5.0), 5.0);
+        assert_eq!(s.reject_spike(5.0 + 0.9 * lim), 5.0 + 0.9 * lim); // a fast real change
+        let base = 5.0 + 0.9 * lim;
+        assert_eq!(s.reject_spike(base + 5.0), base); // spike: held
+        assert_eq!(s.reject_spike(base + 0.1), base + 0.1);
+        // A real step: one held sample, then followed.
+        assert_eq!(s.reject_spike(base + 10.0), base + 0.1);
+        assert_eq!(s.reject_spike(base + 10.0), base + 10.0);
+        assert_eq!(s.reject_spike(base + 10.1), base + 10.1);
+        // A lost sample passes (the lost-sample check's) and keeps the reference.
+        assert!(s.reject_spike(f64::NAN).is_nan());
+        assert_eq!(s.reject_spike(base + 20.0), base + 10.1);
+        assert_eq!(s.spikes_rejected, 3);
+        let mut off = Supervisor::new(SupervisorSettings {
+            spike_lpm: 0.0,
+            ..SupervisorSettings::default()
+        })
+        .unwrap();
+        assert_eq!(off.reject_spike(1.0), 1.0);
+        assert_eq!(off.reject_spike(100.0), 100.0);
+        for (bad, field) in [
+            (
+                SupervisorSettings {
+                    spike_lpm: -1.0,
+                    ..SupervisorSettings::default()
+                },
+                "spike_lpm",
+            ),
+            (
+                SupervisorSettings {
+                    max_flow_noise: f64::NAN,
+                    ..SupervisorSettings::default()
+                },
+                "max_flow_noise",
+            ),
+        ] {
+            let e = Supervisor::new(bad).unwrap_err();
+            assert!(e.to_string().contains(field), "{e}");
+        }
+    }
+
+    #[test]
+    fn suction_response_lowers_the_fallback_speed_and_recovers_late() {
+        let mut s = Supervisor::new(SupervisorSettings::default()).unwrap();
+        s.fallback_speed = 2600.0;
+        s.suction(60.0, 2800.0); // applied above the tuned speed: drop from the tuned speed
+        assert_eq!(s.mode, Mode::Fallback);
+        assert_eq!(s.log[0].cause, Cause::Suction);
+        assert!((s.apply(f64::NAN, 2600.0, 1.0) - 2500.0).abs() < 1e-9); // slew 100 rpm/s
+        s.suction(61.0, 2450.0); // a further suction beat: 200 rpm below the 2400 in force
+        let mut applied = 2450.0;
+        for _ in 0..10 {
+            applied = s.apply(f64::NAN, applied, 1.0);
+        }
+        assert!((applied - 2200.0).abs() < 1e-9);
+        // Recovery needs suction_recover_beats valid beats, not recover_beats.
+        for k in 0..s.s.suction_recover_beats - 1 {
+            assert!(!s.valid(62.0 + f64::from(k)));
+        }
+        assert!(s.valid(100.0));
+        assert_eq!(s.mode, Mode::Control);
+        assert!((s.apply(3000.0, 2200.0, 1.0) - 2300.0).abs() < 1e-9);
+        // Never below the absolute minimum; withdrawn when the flow turns unreliable.
+        s.suction(101.0, 1850.0);
+        assert!((s.apply(f64::NAN, 1850.0, 10.0) - 1800.0).abs() < 1e-9);
+        s.fail(102.0, Cause::FlowNoisy);
+        assert!((s.apply(f64::NAN, 1800.0, 100.0) - 2600.0).abs() < 1e-9);
     }
 
     #[test]

@@ -22,36 +22,38 @@ def add_patient_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def add_band_arguments(parser: argparse.ArgumentParser) -> None:
-    """`--tune-preload-band` and `--target-band` (both off by default: the paper's rules)."""
+def add_band_arguments(parser: argparse.ArgumentParser, default: str | None = None) -> None:
+    """`--tune-preload-band` and `--target-band`: off by default (the paper's rules), or both
+    `default` (e.g. "4,16"); the value `off` turns a band off."""
+    why = "off, the paper's rule" if default is None else f"{default}; off: the paper's rule"
     parser.add_argument(
         "--tune-preload-band",
         metavar="LO,HI",
-        default=None,
+        default=default,
         help="optional clinical refinement of the speed tuning: among speeds inside the CO/MAP box "
-        "prefer those whose preload (mmHg) is in LO..HI (default: off, the paper's rule)",
+        f"prefer those whose preload (mmHg) is in LO..HI (default: {why})",
     )
     parser.add_argument(
         "--target-band",
         metavar="LO,HI",
-        default=None,
+        default=default,
         help="optional: clamp the controller's target preload (mmHg) into LO..HI instead of holding "
-        "whatever the last 5 beats before it gave (default: off, the paper's rule)",
+        f"whatever the last 5 beats before it gave (default: {why})",
     )
 
 
 def parse_band(field: str, text: str | None) -> tuple[float, float] | None:
-    """`LO,HI` as two floats (their order is checked by `Protocol`), None for None."""
-    if text is None:
+    """`LO,HI` as two floats (their order is checked by `Protocol`), None for None or "off"."""
+    if text is None or text.strip().lower() == "off":
         return None
     try:
         lo, hi = (float(x) for x in text.split(","))
     except ValueError:
         raise InvalidValueError(
-            f"invalid value for {field!r}: {text!r} (allowed: LO,HI in mmHg with LO < HI)",
+            f"invalid value for {field!r}: {text!r} (allowed: LO,HI in mmHg with LO < HI, or off)",
             field,
             repr(text),
-            "LO,HI in mmHg with LO < HI",
+            "LO,HI in mmHg with LO < HI, or off",
         ) from None
     return (lo, hi)
 

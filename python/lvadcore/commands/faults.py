@@ -9,6 +9,8 @@ from lvadcore.commands._common import add_band_arguments, parse_band
 
 NAME = "faults"
 HELP = "fault campaign: sensor/estimator faults x scenarios x patients against constant speed"
+#: The bands the campaign uses by default (mmHg): target clamp and tuning preference.
+SAFETY_BAND = "4,16"
 
 DESCRIPTION = """\
 Fault campaign of the sensorless FFDL-MFAC (CNN in the loop) with the safety supervisor. A fresh
@@ -63,7 +65,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("protocol times (s; defaults are the paper's)")
     for name, default in (("t-pump-on", 25.0), ("t-control", 50.0), ("t-scenario", 70.0), ("t-end", 120.0)):
         g.add_argument(f"--{name}", type=float, default=default, metavar="S", help=f"({default:g})")
-    add_band_arguments(parser)
+    # The campaign tests the safety configuration: both clinical bands on (docs/reliability.md).
+    add_band_arguments(parser, default=SAFETY_BAND)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--json", action="store_true", help="print the summary and targets as JSON")
 
