@@ -31,6 +31,13 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 
+def _train_args() -> list[str]:
+    """The full reproduction's training arithmetic and its CV processes (one per core)."""
+    from lvadcore.reproduce_config import FULL
+
+    return ["--precision", str(FULL["training"]["precision"]), "--workers", str(os.cpu_count() or 1)]
+
+
 def scripts(quick: bool) -> dict[str, list[str]]:
     """The scripts and their arguments (`--quick`: smaller sizes, still >= 5 repeats)."""
     if quick:
@@ -39,7 +46,7 @@ def scripts(quick: bool) -> dict[str, list[str]]:
             "closed_loop": ["--repeats", "5"],
             "cnn": ["--repeats", "5", "--windows", "500"],
             "cohort": ["--runs", "12", "--repeats", "5"],
-            "train": ["--iterations", "5"],
+            "train": ["--iterations", "5", *_train_args()],
             "peers": ["--quick"],
         }
     return {
@@ -47,7 +54,7 @@ def scripts(quick: bool) -> dict[str, list[str]]:
         "closed_loop": ["--repeats", "7"],
         "cnn": ["--repeats", "7", "--windows", "2000"],
         "cohort": ["--runs", "24", "--repeats", "5"],
-        "train": ["--iterations", "7"],
+        "train": ["--iterations", "7", *_train_args()],
         "peers": ["--repeats", "5"],
     }
 
@@ -218,9 +225,11 @@ def rows(res: dict[str, Any]) -> list[list[str]]:
 def projection(cl: Any, co: Any, tr: Any) -> dict[str, tuple[float, float, float]]:
     """(median, min, max) minutes of each `reproduce --full` stage from the measured costs: the
     training cohort at the 2-thread rate; CV folds x iterations and the final model's iterations
-    at the measured Adam iteration; the evaluation's tune jobs and patients x scenarios x
-    (CNN, measured, constant) closed-loop runs on one core, divided by the measured 2-thread
-    speed-up of the cohort. Window extraction, I/O of the CV stage and the report are not counted."""
+    at the measured Adam iteration (the CV's at the rate of one 1-thread process per core when
+    benchmarks/train.py timed them, as the reproduction trains them); the evaluation's tune jobs
+    and patients x scenarios x (CNN, measured, constant) closed-loop runs on one core, divided by
+    the measured 2-thread speed-up of the cohort. Window extraction, I/O of the CV stage and the
+    report are not counted."""
     if cl is None or co is None or tr is None:
         return {}
     from lvadcore.reproduce_config import FULL
@@ -238,6 +247,8 @@ def projection(cl: Any, co: Any, tr: Any) -> dict[str, tuple[float, float, float
         by["FFDL-MFAC, measured feedback"],
         by["constant speed"],
     ]
+    med = tr["median_s"]
+    cv_it = tr["workers"]["effective_s_per_iteration"] if tr.get("workers") else med
     tune = cl["meta"]["tune_ms"]
     per_patient = [
         n_test * tune[t] + n_test * 6 * sum(v[k] for v in variants)
@@ -249,10 +260,11 @@ def projection(cl: Any, co: Any, tr: Any) -> dict[str, tuple[float, float, float
             n_train / r2["max_runs_s"] / 60,
             n_train / r2["min_runs_s"] / 60,
         ),
+        # The CV folds run in parallel processes when the benchmark timed them (--workers).
         "cv": (
-            folds * iters * tr["median_s"] / 60,
-            folds * iters * tr["min_s"] / 60,
-            folds * iters * tr["max_s"] / 60,
+            folds * iters * cv_it / 60,
+            folds * iters * cv_it * tr["min_s"] / med / 60,
+            folds * iters * cv_it * tr["max_s"] / med / 60,
         ),
         "model": (iters * tr["median_s"] / 60, iters * tr["min_s"] / 60, iters * tr["max_s"] / 60),
         "evaluate": (
