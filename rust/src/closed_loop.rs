@@ -394,11 +394,6 @@ impl Controller for PreloadController {
                     || (estimate.is_some()
                         && flow_noise_sd(&self.window, &mut self.scratch) > limit));
             self.last_peak = Some(p);
-            let slope = self.supervisor.s.suction_slope;
-            if self.started && !noisy && slope > 0.0 && self.beat_max_drop * self.fs > slope {
-                self.supervisor.suction(obs.t, self.speed);
-            }
-            self.beat_max_drop = 0.0;
             if let Some(est) = estimate {
                 let t_peak = p as f64 / self.fs;
                 let (t_onset, measured) = self.last_onset.unwrap_or((f64::NAN, f64::NAN));
@@ -417,6 +412,12 @@ impl Controller for PreloadController {
                     self.feedback_value(obs.t, v);
                 }
             }
+            // After the beat's value, so that a suction beat never counts towards the recovery.
+            let slope = self.supervisor.s.suction_slope;
+            if self.started && !noisy && slope > 0.0 && self.beat_max_drop * self.fs > slope {
+                self.supervisor.suction(obs.t, self.speed);
+            }
+            self.beat_max_drop = 0.0;
         }
     }
 

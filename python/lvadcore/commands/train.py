@@ -149,6 +149,8 @@ def run(args: argparse.Namespace) -> int:
         windows.y.std(),
     )
     log.info("train config: %s", json.dumps(dataclasses.asdict(cfg)))
+    if args.cv != "none" and workers > 1:
+        log.info("CV folds: %d at a time, %d torch thread(s) each", workers, per_worker)
     info: dict[str, Any] = {
         "seed": args.seed,
         "data": str(Path(args.data).resolve()),
