@@ -7,9 +7,13 @@ Configuration (typed, checked; the ranges and defaults are the Rust core's, `rus
                       (finite, inside [valid_lo, valid_hi] = the training range -5..45 mmHg, not the
                       same value for `stuck_beats` = 5 beats, a value at least every
                       `max_missing_beats` = 2 beat intervals) and of the pump-flow signal of the
-                      sensorless loop (no lost sample, not frozen for `flow_stuck_s` = 0.25 s); a
-                      failure falls back to the constant speed tuned at 25-50 s at that control update;
-                      back to control after `recover_beats` = 5 consecutive valid beats
+                      sensorless loop (no lost sample, not frozen for `flow_stuck_s` = 0.25 s, spikes
+                      above `spike_lpm` = 4 L/min replaced, robust noise SD at most `max_flow_noise`
+                      = 0.03 L/min); a failure falls back to the constant speed tuned at 25-50 s at
+                      that control update; back to control after `recover_beats` = 5 consecutive
+                      valid beats. A beat whose flow drops faster than `suction_slope` = 200 L/min/s
+                      is suction: fallback `suction_drop_rpm` = 200 rpm lower, recovery after
+                      `suction_recover_beats` = 30 beats (docs/reliability.md)
     Impairments       what the loop sees instead of the true signals: on pump flow white noise
                       (SD `max(noise_sd, noise_rel * |flow|)`), bias, scale error, dropouts (NaN
                       samples), spikes, a stuck sensor; on the preload feedback an offset, a stuck

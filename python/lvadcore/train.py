@@ -360,14 +360,14 @@ def cross_validate(
         from tqdm.auto import tqdm
 
         outer = tqdm(total=len(todo), desc=f"{mode} folds", dynamic_ncols=True)
-    done: dict[int, tuple[NDArray[np.float64], float]] = {}
+    done: dict[int, tuple[NDArray[np.float64], float, dict[str, float]]] = {}
 
     def finish(i: int, est: NDArray[np.float64], secs: float, trained: bool) -> None:
         va = todo[i][1]
         if trained and rdir is not None:
             _save_fold(rdir, i, key, va, est, secs)
-        done[i] = (est, secs)
         m = agreement(est, windows.y[va])
+        done[i] = (est, secs, m)
         if on_fold is not None:
             on_fold(i, m, secs)
         if outer is not None:
@@ -395,9 +395,9 @@ def cross_validate(
         if outer is not None:
             outer.close()
     for i, (_, va) in enumerate(todo):
-        est, secs = done[i]
+        est, secs, m = done[i]
         predicted[va], fold_of[va] = est, i
-        metrics.append(agreement(est, windows.y[va]))
+        metrics.append(m)
         seconds.append(secs)
     return CvResult(
         mode=mode,

@@ -8,14 +8,13 @@
 //!    itself, at every sample: a lost (non-finite) sample, or the same sample value (within 1e-9
 //!    L/min) for `flow_stuck_s` seconds (a frozen sensor; real flow is never flat that long);
 //!    In the sensorless loop the flow also passes a spike rejection (`spike_lpm`) before the peak
-//!    detector and the CNN, and each CNN window's robust noise SD must not exceed
+//!    detector and the CNN, and the robust noise SD of each beat and CNN window must not exceed
 //!    `max_flow_noise`. In both loops a beat whose steepest flow drop exceeds `suction_slope`
 //!    is a suction beat;
 //! 2. mode: any failed check switches to FALLBACK at once (this update); the command becomes the
 //!    constant speed tuned before the controller started (after a suction beat: `suction_drop_rpm`
 //!    below the lower of that and the applied speed, lowered again at each further suction beat;
-//!    withdrawn when the flow is found lost, stuck or noisy).
-//!    Recovery rule: back to CONTROL after
+//!    withdrawn when the flow is found lost, stuck or noisy). Recovery rule: back to CONTROL after
 //!    `recover_beats` consecutive valid beats (`suction_recover_beats` after a suction beat), the
 //!    law restarting from the applied speed;
 //! 3. absolute limits [1800, 4000] rpm, then the slew limit `slew_rpm_s` (default 100 rpm/s).
@@ -45,13 +44,14 @@ pub struct SupervisorSettings {
     /// (L/min) from the last accepted sample is replaced by that sample, unless the sample before
     /// it was replaced too (so a real step costs one held sample). 0 = off.
     pub spike_lpm: f64,
-    /// Largest white-noise SD (L/min) of the pump flow, estimated robustly over each CNN window
-    /// (`flow_noise_sd`), at which the sensorless loop still trusts its estimate. 0 = off.
+    /// Largest white-noise SD (L/min) of the pump flow, estimated robustly (`flow_noise_sd`) over
+    /// each beat's samples and, in the sensorless loop, each CNN window, at which the estimate and
+    /// the suction test are still trusted. 0 = off.
     pub max_flow_noise: f64,
     /// Suction detection: a beat (between detected pump-flow peaks) whose steepest sample-to-sample
-    /// flow drop exceeds this slope (L/min per s) is a suction beat (not tested on a CNN window
-    /// noisier than `max_flow_noise`); the loop falls back and
-    /// returns to control only after `suction_recover_beats` valid beats without suction. 0 = off.
+    /// flow drop exceeds this slope (L/min per s) is a suction beat (not tested on a beat noisier
+    /// than `max_flow_noise`); the loop falls back and returns to control only after
+    /// `suction_recover_beats` valid beats without suction. 0 = off.
     pub suction_slope: f64,
     pub suction_recover_beats: u32,
     /// Suction response: each suction beat sets the fallback speed this far (rpm) below the lower
@@ -73,8 +73,8 @@ impl Default for SupervisorSettings {
             spike_lpm: DEFAULT_SPIKE_LPM,
             max_flow_noise: DEFAULT_MAX_FLOW_NOISE,
             suction_slope: DEFAULT_SUCTION_SLOPE,
-            suction_recover_beats: 30,
-            suction_drop_rpm: 200.0,
+            suction_recover_beats: DEFAULT_SUCTION_RECOVER_BEATS,
+            suction_drop_rpm: DEFAULT_SUCTION_DROP_RPM,
         }
     }
 }
@@ -177,6 +177,11 @@ pub const DEFAULT_MAX_FLOW_NOISE: f64 = 0.03;
 /// tested, so a positive step of the signal is not read as suction;
 /// `scripts/supervisor_thresholds.py`).
 pub const DEFAULT_SUCTION_SLOPE: f64 = 200.0;
+/// Default `suction_drop_rpm` [ASSUMED; docs/model.md]: two slew-limited seconds of speed change.
+pub const DEFAULT_SUCTION_DROP_RPM: f64 = 200.0;
+/// Default `suction_recover_beats` [ASSUMED; docs/model.md]: about 25 s at 72 /min, so that a loop
+/// that drove into suction does not at once drive back into it.
+pub const DEFAULT_SUCTION_RECOVER_BEATS: u32 = 30;
 
 /// Robust white-noise SD of a sampled signal: the median absolute second difference divided by
 /// its value for unit white noise, 0.6745 * sqrt(6). Smooth waveforms have nearly zero second
@@ -385,11 +390,7 @@ impl Supervisor {
         } else {
             self.fallback_speed
         };
-        let from = if applied.is_finite() {
-            in_force.min(applied)
-        } else {
-            in_force
-        };
+        let from = in_force.min(applied); // f64::min ignores a NaN operand
         if from.is_finite() {
             self.suction_speed = (from - self.s.suction_drop_rpm).max(SPEED_MIN_RPM);
         }
