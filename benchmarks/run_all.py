@@ -7,7 +7,8 @@ from those per-stage costs and the full sizes of `lvadcore.reproduce_config.FULL
 table of benchmarks/peers.py (svZeroDSolver and solve_ivp at equal accuracy).
 
 Each script runs in its own process (`--json -`), one after the other; the 1-minute load average
-before each is printed beside its row, since other work on the machine slows every figure.
+before each and the share of CPU time the hypervisor stole while it ran (Linux /proc/stat) are printed
+beside its row, since other work on the machine, or on the host of a virtual one, slows every figure.
 
     python benchmarks/run_all.py [--quick] [--markdown] [--no-peers] [--json FILE] [--from-json FILE]
 
@@ -26,6 +27,8 @@ import sys
 import time
 from pathlib import Path
 from typing import Any
+
+from lvadcore.reproduce import cpu_share, cpu_times
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
@@ -83,7 +86,7 @@ def measure(quick: bool, peers: bool) -> dict[str, Any]:
             continue
         load = os.getloadavg()[0]
         print(f"== benchmarks/{name}.py {' '.join(extra)} (load {load:.1f})", file=sys.stderr, flush=True)
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), cpu_times()
         proc = subprocess.run(
             [sys.executable, str(HERE / f"{name}.py"), *extra, "--json", "-"],
             capture_output=True,
@@ -99,6 +102,8 @@ def measure(quick: bool, peers: bool) -> dict[str, Any]:
             results[name] = json.loads(proc.stdout)
         results[name]["_load"] = load
         results[name]["_wall_s"] = time.perf_counter() - t0
+        share = cpu_share(cpu0, cpu_times())
+        results[name]["_steal_pct"] = None if share is None else share["steal_pct"]
     try:
         from lvadcore import __version__
 
@@ -122,7 +127,8 @@ def rows(res: dict[str, Any]) -> list[list[str]]:
         return name in res and "error" not in res[name]
 
     def load(name: str) -> str:
-        return f"{res[name]['_load']:.1f}"
+        steal = res[name].get("_steal_pct")
+        return f"{res[name]['_load']:.1f}" + ("" if steal is None else f" / {steal:.0f} %")
 
     cl = sim = co = cnn = tr = None
     if ok("closed_loop"):
@@ -287,7 +293,7 @@ def render(res: dict[str, Any], markdown: bool) -> None:
     print(
         f"lvadcore {res.get('lvadcore', '?')} benchmarks{' (--quick)' if res.get('quick') else ''}, "
         f"{res['machine']}, python {res['python']}, {res['started']}; load = 1-minute load average "
-        "before each script"
+        "before each script / share of CPU time the host stole during it (Linux /proc/stat)"
     )
     if markdown:
         print("| " + " | ".join(head) + " |")

@@ -78,7 +78,7 @@ def make_step(engine: str, precision: str, batch: int, seed: int = 0) -> Any:
     ys = torch.randn(4 * batch, generator=gen)
     forward = model.forward_normalised
     if engine == "compiled":
-        compiled = train._compiled_forward()
+        compiled = train._compiled_forward(precision)
         forward = lambda xb: compiled(model, xb)  # noqa: E731
     state = {"it": 0}
 

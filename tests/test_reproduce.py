@@ -189,3 +189,26 @@ def test_packaged_model_tables_are_current() -> None:
         "run python scripts/sync_model_tables.py"
     )
     assert model_tables(PACKAGED_TABLES.read_text(encoding="utf-8")) == doc
+
+
+def test_cpu_accounting_reads_proc_stat(tmp_path: Path) -> None:
+    """Busy and stolen shares from two /proc/stat readings (user nice system idle iowait irq softirq
+    steal ...); unreadable or foreign files give None, and the stage log then says nothing of them."""
+    from lvadcore.reproduce import _cpu_note, cpu_share, cpu_times
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.write_text("cpu  100 0 20 800 10 0 5 65 0 0\ncpu0 1 2 3 4 5 6 7 8 0 0\n")
+    b.write_text("cpu  400 0 40 1000 10 0 5 145 0 0\n")
+    ta, tb = cpu_times(a), cpu_times(b)
+    assert ta == (125, 65, 1000) and tb == (445, 145, 1600)
+    share = cpu_share(ta, tb)
+    assert share is not None
+    assert share["busy_pct"] == pytest.approx(100 * 320 / 600)
+    assert share["steal_pct"] == pytest.approx(100 * 80 / 600)
+    assert _cpu_note(share) == " (CPU busy 53 %, stolen by the host 13 %)"
+    assert cpu_times(tmp_path / "missing") is None
+    (tmp_path / "bad").write_text("intr 1 2 3\n")
+    assert cpu_times(tmp_path / "bad") is None
+    (tmp_path / "nan").write_text("cpu  a b c d e f g h\n")
+    assert cpu_times(tmp_path / "nan") is None
+    assert cpu_share(None, tb) is None and cpu_share(tb, ta) is None and _cpu_note(None) == ""

@@ -123,6 +123,19 @@ def test_predict_matches_forward(cohort: Windows) -> None:
     np.testing.assert_allclose(predict(model, cohort.x[:10], batch=3), ref, rtol=1e-6, atol=1e-5)
 
 
+def test_predict_rust_engine_matches_torch(cohort: Windows) -> None:
+    """The exported Rust model (what cross-validation predicts with) agrees with torch's float32
+    forward to the export parity bound; an unknown engine is refused by name."""
+    model = fit(cohort.x, cohort.y, config=TrainConfig(iterations=3, batch_size=32)).model
+    est = predict(model, cohort.x[:200], engine="rust")
+    assert est.shape == (200,) and est.dtype == np.float64
+    np.testing.assert_allclose(est, predict(model, cohort.x[:200]), rtol=0, atol=1e-4)
+    assert predict(model, cohort.x[:0], engine="rust").shape == (0,)
+    with pytest.raises(InvalidValueError, match="engine") as e:
+        predict(model, cohort.x[:5], engine="numpy")
+    assert e.value.field == "engine"
+
+
 def test_train_command_writes_its_outputs(tmp_path: Path) -> None:
     """`lvadcore train` end to end on a three-patient cohort directory with a few iterations."""
     import json
@@ -226,6 +239,22 @@ def test_compiled_engine_is_the_eager_computation() -> None:
         )
 
 
+def test_compiled_bf16_engine_is_the_eager_bf16_computation() -> None:
+    """In bf16 the compiled engine runs the 1-D layers as written: same batches and dropout masks as
+    eager bf16, so the loss curves agree to bf16 rounding (measured: max relative difference 0.9 % over
+    12 iterations; eager bf16's own 1- vs 2-thread difference is 0.15 %), and the same seed gives the
+    same weights."""
+    x, y = _random_windows(600)
+    cfg = TrainConfig(iterations=12, batch_size=256, seed=1, threads=2, engine="eager", precision="bf16")
+    eager = fit(x, y, config=cfg)
+    a = fit(x, y, config=replace(cfg, engine="compiled"))
+    b = fit(x, y, config=replace(cfg, engine="compiled"))
+    assert state_digest(a.model) == state_digest(b.model)
+    np.testing.assert_array_equal(a.losses, b.losses)
+    np.testing.assert_allclose(a.losses, eager.losses, rtol=2e-2)
+    assert np.all(np.isfinite(a.losses)) and a.losses[-1] < a.losses[0]
+
+
 def test_engine_choice(monkeypatch: pytest.MonkeyPatch) -> None:
     from lvadcore import train
     from lvadcore.train import have_cxx, resolved_engine
@@ -234,7 +263,7 @@ def test_engine_choice(monkeypatch: pytest.MonkeyPatch) -> None:
     assert resolved_engine(TrainConfig(), 50_000) == ("compiled" if have_cxx() else "eager")
     assert resolved_engine(TrainConfig(iterations=300, batch_size=64), 50_000) == "eager"
     assert resolved_engine(TrainConfig(engine="eager"), 50_000) == "eager"
-    assert resolved_engine(TrainConfig(precision="bf16"), 50_000) == "eager"  # measured faster in bf16
+    assert resolved_engine(TrainConfig(precision="bf16"), 50_000) == "eager"  # trained worse compiled
     # Without a C++ compiler on PATH "auto" stays eager (torch.compile would fail at the first step).
     monkeypatch.setattr(train.shutil, "which", lambda _name: None)
     assert not have_cxx() and resolved_engine(TrainConfig(), 50_000) == "eager"

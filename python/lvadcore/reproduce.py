@@ -175,6 +175,44 @@ def _json_default(v: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(v).__name__}")
 
 
+def cpu_times(path: str | Path = "/proc/stat") -> tuple[int, int, int] | None:
+    """(busy, stolen, total) clock ticks of every CPU since boot from Linux's /proc/stat, or None
+    where it cannot be read. "Stolen" is time the hypervisor gave to other guests while this one had
+    work: on a shared virtual machine it is why the same stage can take 1.5x longer an hour later."""
+    try:
+        with open(path, encoding="ascii") as f:
+            fields = f.readline().split()
+    except OSError:
+        return None
+    if len(fields) < 9 or fields[0] != "cpu":
+        return None
+    try:
+        user, nice, system, idle, iowait, irq, softirq, steal = (int(v) for v in fields[1:9])
+    except ValueError:
+        return None
+    busy = user + nice + system + irq + softirq
+    return busy, steal, busy + steal + idle + iowait
+
+
+def cpu_share(
+    before: tuple[int, int, int] | None, after: tuple[int, int, int] | None
+) -> dict[str, float] | None:
+    """Percent of all CPU time between two `cpu_times` readings that was busy and that was stolen."""
+    if before is None or after is None or after[2] <= before[2]:
+        return None
+    total = after[2] - before[2]
+    return {
+        "busy_pct": 100.0 * (after[0] - before[0]) / total,
+        "steal_pct": 100.0 * (after[1] - before[1]) / total,
+    }
+
+
+def _cpu_note(share: dict[str, float] | None) -> str:
+    if share is None:
+        return ""
+    return f" (CPU busy {share['busy_pct']:.0f} %, stolen by the host {share['steal_pct']:.0f} %)"
+
+
 def _now() -> str:
     return datetime.now(UTC).isoformat(timespec="seconds")
 
@@ -217,7 +255,7 @@ def run(
     }
     fps: dict[str, str] = {}
     records: dict[str, dict[str, Any]] = {}
-    t_all = time.perf_counter()
+    t_all, cpu_all = time.perf_counter(), cpu_times()
     for stage in STAGES:
         fp = fingerprint(cfg, stage, fps)
         fps[stage] = fp
@@ -243,21 +281,23 @@ def run(
         }
         _write_json(sdir / "stage.json", record)
         log.info("stage %-10s running (fingerprint %s)", stage, fp[:12])
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), cpu_times()
         info = (
             fns[stage](cfg, root, sdir, progress)
             if stage != "report"
             else _report(cfg, root, sdir, progress, records)
         )
-        record.update(status="done", finished=_now(), seconds=time.perf_counter() - t0, info=info)
+        share = cpu_share(cpu0, cpu_times())
+        record.update(status="done", finished=_now(), seconds=time.perf_counter() - t0, info=info, cpu=share)
         _write_json(sdir / "stage.json", record)
-        log.info("stage %-10s done in %.1f s", stage, record["seconds"])
+        log.info("stage %-10s done in %.1f s%s", stage, record["seconds"], _cpu_note(share))
         record["skipped"] = False
         records[stage] = record
     ran = [s for s in STAGES if not records[s]["skipped"]]
     log.info(
-        "finished in %.1f s (ran: %s); report %s",
+        "finished in %.1f s%s (ran: %s); report %s",
         time.perf_counter() - t_all,
+        _cpu_note(cpu_share(cpu_all, cpu_times())),
         ", ".join(ran) or "none",
         (root / "report.html").resolve(),
     )
@@ -440,6 +480,8 @@ __all__ = [
     "DEPENDS",
     "STAGES",
     "controller",
+    "cpu_share",
+    "cpu_times",
     "fingerprint",
     "interpretation",
     "network",

@@ -61,14 +61,18 @@ class TrainConfig:
     # with AVX-512 BF16 or AMX). Inference (export, Rust) is always float32.
     precision: str = "fp32"
     # How the training step runs (the same network, loss, optimiser and batches either way):
-    # "compiled": `PreloadCnn.forward_channels_last` through torch.compile (inductor; fuses batch norm,
-    # LeakyReLU and pooling, oneDNN's channels-last convolutions; dropout masks from torch's generator
-    # as in eager mode), about 2x faster per iteration in fp32 on this project's CPU, after a one-off
-    # compile of about 40 s per process (cached on disk by torch); "eager": the 1-D layers as written
-    # (the code path of earlier versions, bit for bit); "auto": "compiled" when iterations x batch
-    # size >= 100 000 samples (where the compile pays for itself) in fp32 and a C++ compiler (g++,
-    # c++ or clang++) is on PATH, else "eager" (in bf16 the eager step measured faster: 0.46 vs 0.56
-    # of the earlier fp32 step, side by side).
+    # "compiled": the forward pass through torch.compile (inductor; fuses batch norm, LeakyReLU and
+    # pooling around oneDNN's convolutions; dropout masks from torch's generator as in eager mode),
+    # after a one-off compile of 10-40 s per process (cached on disk by torch). In fp32 it compiles
+    # `PreloadCnn.forward_channels_last` (oneDNN's channels-last kernels: about 2x faster per iteration
+    # than eager fp32 on this project's CPU); in bf16 the 1-D layers as written (`forward_normalised`:
+    # 0.86x of the eager bf16 iteration alone, 0.93x with two processes side by side; channels-last
+    # measured 1.14x). "eager": the 1-D layers as written (the code path of earlier versions, bit for
+    # bit). "auto": "compiled" in fp32 when iterations x batch size >= 100 000 samples (where the
+    # compile pays for itself) and a C++ compiler (g++, c++ or clang++) is on PATH, else "eager". In
+    # bf16 "auto" stays eager: the compiled bf16 step rounds differently, and in one paired run on the
+    # paper-size set it trained worse (random 10-fold CV average RMSE 1.82 mmHg against eager bf16's
+    # 1.72, worse in 8 of the 10 folds; two `lvadcore reproduce --full` runs).
     engine: str = "auto"
 
     def __post_init__(self) -> None:
@@ -154,16 +158,21 @@ def _channels_last(model: PreloadCnn, x: torch.Tensor) -> torch.Tensor:
     return model.forward_channels_last(x)
 
 
-_compiled: Callable[[PreloadCnn, torch.Tensor], torch.Tensor] | None = None
+def _one_d(model: PreloadCnn, x: torch.Tensor) -> torch.Tensor:
+    return model.forward_normalised(x)
 
 
-def _compiled_forward() -> Callable[[PreloadCnn, torch.Tensor], torch.Tensor]:
-    """One compiled function for every model of the process (same shapes: compiled once)."""
-    global _compiled
-    if _compiled is None:
+_compiled: dict[str, Callable[[PreloadCnn, torch.Tensor], torch.Tensor]] = {}
+
+
+def _compiled_forward(precision: str = "fp32") -> Callable[[PreloadCnn, torch.Tensor], torch.Tensor]:
+    """One compiled forward per precision for every model of the process (same shapes: compiled
+    once): channels-last in fp32, the 1-D layers in bf16 (see `TrainConfig.engine`)."""
+    if precision not in _compiled:
         # fallback_random: dropout draws from torch's generator, so its masks are eager mode's.
-        _compiled = torch.compile(_channels_last, options={"fallback_random": True})
-    return _compiled
+        fn = _channels_last if precision == "fp32" else _one_d
+        _compiled[precision] = torch.compile(fn, options={"fallback_random": True})
+    return _compiled[precision]
 
 
 def fit(
@@ -207,7 +216,7 @@ def fit(
     model.train()
     forward: Callable[[torch.Tensor], torch.Tensor] = model.forward_normalised
     if resolved_engine(cfg, len(xs)) == "compiled":
-        compiled = _compiled_forward()
+        compiled = _compiled_forward(cfg.precision)
         forward = lambda xb: compiled(model, xb)  # noqa: E731
     for it in range(cfg.iterations):
         if pos + batch > len(perm):
@@ -246,9 +255,33 @@ def _bar(progress: bool, total: int, desc: str) -> Any:
 
 
 @torch.no_grad()
-def predict(model: PreloadCnn, x: NDArray[np.float32], batch: int = 8192) -> NDArray[np.float64]:
-    """Preload (mmHg) of each window with the model in eval mode."""
+def predict(
+    model: PreloadCnn, x: NDArray[np.float32], batch: int = 8192, *, engine: str = "torch"
+) -> NDArray[np.float64]:
+    """Preload (mmHg) of each window with the model in eval mode.
+
+    `engine` "torch": torch's float32 forward in batches; "rust": the model exported (batch norm
+    folded, as `lvadcore.export.save` writes it) and run by the Rust `CnnModel` the control loop
+    uses, which agrees with torch to 1e-4 mmHg (the export parity test) and was 6.5x faster on
+    22,000 windows with one thread (1.0 s against 6.8 s): cross-validation predicts its folds so."""
+    if engine not in ("torch", "rust"):
+        raise InvalidValueError(
+            f"invalid value for 'engine': {engine!r} (allowed: torch, rust)",
+            field="engine",
+            value=repr(engine),
+            allowed="torch, rust",
+        )
     model.eval()
+    if engine == "rust":
+        import tempfile
+
+        from lvadcore import export
+
+        with tempfile.TemporaryDirectory(prefix="lvadcore-predict-") as tmp:
+            path = Path(tmp) / "model.safetensors"
+            export.save(model, path)
+            cnn = export.load_rust(path)
+        return np.asarray(cnn.predict(np.ascontiguousarray(x, dtype=np.float32)), dtype=np.float64)
     xs = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
     out = [model(xs[s : s + batch]).double().numpy() for s in range(0, len(xs), batch)]
     return np.concatenate(out) if out else np.zeros(0)
@@ -390,7 +423,7 @@ def cross_validate(
                 res = fit(
                     windows.x[tr], windows.y[tr], model_config, cfg, progress=progress, desc=f"fold {i + 1}"
                 )
-                finish(i, predict(res.model, windows.x[va]), res.seconds, trained=True)
+                finish(i, predict(res.model, windows.x[va], engine="rust"), res.seconds, trained=True)
     finally:
         if outer is not None:
             outer.close()
@@ -491,7 +524,7 @@ def _fold_task(
     """One fold in a worker process: fit on `tr`, predict `va` (the same as the serial loop)."""
     x = np.load(xpath, mmap_mode="r")
     res = fit(np.asarray(x[tr]), y[tr], model_config, cfg)
-    return predict(res.model, np.asarray(x[va])), res.seconds
+    return predict(res.model, np.asarray(x[va]), engine="rust"), res.seconds
 
 
 def _cv_key(windows: Windows, mode: str, folds: int, model_config: CnnConfig | None, cfg: TrainConfig) -> str:
