@@ -146,3 +146,24 @@ def test_resume_after_kill(tmp_path: Path, small: Path) -> None:
         assert (out / name).read_bytes() == (ref / name).read_bytes(), name
     a, b = open_dataset(ref).beats, open_dataset(small).beats
     np.testing.assert_array_equal(a.loc[a["patient_id"] < 2, "preload"].to_numpy(), b["preload"].to_numpy())
+
+
+def test_tables_from_memory_are_the_tables_from_the_files(small: Path) -> None:
+    """`lvadcore cohort` builds its tables from the values it wrote; rebuilt from the run files alone
+    they equal, value for value, the Parquet tables it wrote."""
+    import pandas as pd
+    import pyarrow.parquet as pq
+
+    from lvadcore.dataset import build_tables
+
+    runs = pq.read_table(small / "runs.parquet")
+    plan = [
+        {k: row[k] for k in ("run_id", "patient_id", "scenario", "speed_rpm")} for row in runs.to_pylist()
+    ]
+    runs_t, beats_t = build_tables(small, plan, {})
+    assert runs_t.schema.equals(runs.schema)  # Table.equals counts NaN != NaN: compare the frames
+    pd.testing.assert_frame_equal(runs_t.to_pandas(), runs.to_pandas(), check_exact=True)
+    pd.testing.assert_frame_equal(
+        beats_t.to_pandas(), pq.read_table(small / "beats.parquet").to_pandas(), check_exact=True
+    )
+    assert beats_t.num_rows > 0 and set(runs_t.column("status").to_pylist()) == {"ok"}

@@ -30,7 +30,8 @@ Units: pressures mmHg, flows L/min, speed rpm, time s. Run ids number the plan p
 training `(patient, scenario, speed)`, paper `(patient, scenario)`.
 
 Every file is written atomically (a temporary file in the same directory, fsync, `os.replace`), so a
-run file either exists complete or not at all. The tables are rebuilt from the run files, so an
+run file either exists complete or not at all. The tables hold the values of the run files (a
+generation takes those of the runs it wrote from memory and reads the others back), so an
 interrupted generation resumes by redoing only the runs whose file is missing or does not open.
 """
 
@@ -229,12 +230,38 @@ def read_run_beats(path: Path) -> dict[str, NDArray[np.float64]]:
 # -- tables ----------------------------------------------------------------------------------------
 
 
+@dataclass(frozen=True)
+class RunSummary:
+    """What the tables need of one run file, as its writer stored it (`run_summary`)."""
+
+    attrs: Mapping[str, Any]
+    beats: Mapping[str, NDArray[np.float64]]
+
+
+def run_summary(attrs: Mapping[str, Any], result: Mapping[str, Any]) -> RunSummary:
+    """The table values of the file `write_run(path, attrs, result)` wrote, without reading it back:
+    the same attributes and beat columns that `read_run_attrs` and `read_run_beats` return."""
+    beats: NDArray[np.float64] = result["beats"]
+    full = {**attrs, "volume_error_max": float(result["volume_error_max"])}
+    cols = {c: np.ascontiguousarray(beats[:, j], dtype=np.float64) for j, (c, _) in enumerate(beat_specs())}
+    return RunSummary(full, cols)
+
+
 def build_tables(
-    root: Path, plan: list[dict[str, Any]], failures: Mapping[int, str]
+    root: Path,
+    plan: list[dict[str, Any]],
+    failures: Mapping[int, str],
+    written: Mapping[int, RunSummary] | None = None,
 ) -> tuple[pa.Table, pa.Table]:
     """`(runs, beats)` Arrow tables from the run files of `plan` (dicts with run_id, patient_id,
-    scenario, speed_rpm) and the failures of this generation."""
+    scenario, speed_rpm) and the failures of this generation.
+
+    `written` holds the runs this generation wrote (`run_summary`): their values come from memory
+    instead of being read back (re-reading 2400 files took 20 s of a 110 s generation), the others
+    (done by an earlier, interrupted generation) from their files; the tables are the same either way."""
     import pyarrow as pa
+
+    known = written or {}
 
     runs: dict[str, list[Any]] = {c: [] for c in RUN_COLUMNS}
     beat_cols = [c for c, _ in beat_specs()]
@@ -244,7 +271,8 @@ def build_tables(
     for run in plan:
         rid = run["run_id"]
         path = run_path(root, rid)
-        attrs = None if rid in failures else read_run_attrs(path)
+        summary = None if rid in failures else known.get(rid)
+        attrs = summary.attrs if summary is not None else None if rid in failures else read_run_attrs(path)
         row = {k: run[k] for k in ("run_id", "patient_id", "scenario", "speed_rpm")}
         if attrs is None:
             row.update(
@@ -269,7 +297,7 @@ def build_tables(
                 target_preload=float(attrs["target_preload"]),
                 volume_error_max=float(attrs["volume_error_max"]),
             )
-            b = read_run_beats(path)
+            b = summary.beats if summary is not None else read_run_beats(path)
             nb = len(b["preload"])
             for k in ("run_id", "patient_id", "scenario", "speed_rpm"):
                 parts[k].append(np.full(nb, run[k], dtype=object if k == "scenario" else None))

@@ -22,10 +22,12 @@ from lvadcore._spec import as_real
 from lvadcore.batch import stream
 from lvadcore.cohort import Cohort
 from lvadcore.dataset import (
+    RunSummary,
     build_tables,
     read_run_attrs,
     remove_stale_temps,
     run_path,
+    run_summary,
     write_json,
     write_parquet,
     write_run,
@@ -158,6 +160,7 @@ def generate(
     pending = [r for r in plan if read_run_attrs(run_path(root, r["run_id"])) is None]
     report = Report(root, len(plan), len(plan) - len(pending), 0, invalid_patients=cohort.invalid())
     bar = _bar(progress, len(pending) + (len({r["patient_id"] for r in pending}) if protocol.tuned else 0))
+    written: dict[int, RunSummary] = {}
     try:
         tunings: dict[int, dict[str, Any]] = {}
         if protocol.tuned and pending:
@@ -186,14 +189,14 @@ def generate(
             if res is None:
                 report.failed[r["run_id"]] = str(err)
                 continue
-            write_run(
-                run_path(root, r["run_id"]), _attrs(r, protocol, res, tunings.get(r["patient_id"])), res
-            )
+            attrs = _attrs(r, protocol, res, tunings.get(r["patient_id"]))
+            write_run(run_path(root, r["run_id"]), attrs, res)
+            written[r["run_id"]] = run_summary(attrs, res)
             report.ran += 1
     finally:
         if bar is not None:
             bar.close()
-    runs_t, beats_t = build_tables(root, plan, report.failed)
+    runs_t, beats_t = build_tables(root, plan, report.failed, written)
     write_parquet(root / "runs.parquet", runs_t)
     write_parquet(root / "beats.parquet", beats_t)
     report.seconds = time.perf_counter() - t_start

@@ -72,7 +72,9 @@ class TrainConfig:
     # compile pays for itself) and a C++ compiler (g++, c++ or clang++) is on PATH, else "eager". In
     # bf16 "auto" stays eager: the compiled bf16 step rounds differently, and in one paired run on the
     # paper-size set it trained worse (random 10-fold CV average RMSE 1.82 mmHg against eager bf16's
-    # 1.72, worse in 8 of the 10 folds; two `lvadcore reproduce --full` runs).
+    # 1.72, worse in 8 of the 10 folds; two `lvadcore reproduce --full` runs). Its gradient is no
+    # further from the fp32 gradient than eager bf16's (relative error 7.9 % against 8.1 % on one
+    # batch of 1102), so the gap may be run-to-run spread; until more runs settle it, opt-in only.
     engine: str = "auto"
 
     def __post_init__(self) -> None:
