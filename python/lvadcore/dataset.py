@@ -262,7 +262,6 @@ def build_tables(
     import pyarrow as pa
 
     known = written or {}
-
     runs: dict[str, list[Any]] = {c: [] for c in RUN_COLUMNS}
     beat_cols = [c for c, _ in beat_specs()]
     parts: dict[str, list[Any]] = {
@@ -271,8 +270,11 @@ def build_tables(
     for run in plan:
         rid = run["run_id"]
         path = run_path(root, rid)
-        summary = None if rid in failures else known.get(rid)
-        attrs = summary.attrs if summary is not None else None if rid in failures else read_run_attrs(path)
+        summary = known.get(rid)  # never a failed run: only written runs are known
+        if rid in failures:
+            attrs = None
+        else:
+            attrs = summary.attrs if summary is not None else read_run_attrs(path)
         row = {k: run[k] for k in ("run_id", "patient_id", "scenario", "speed_rpm")}
         if attrs is None:
             row.update(

@@ -87,22 +87,12 @@ class TrainConfig:
                     value=repr(v),
                     allowed="integer >= 1",
                 )
-        if self.lr_schedule not in ("constant", "cosine"):
-            raise InvalidValueError(
-                f"invalid value for 'lr_schedule': {self.lr_schedule!r} (allowed: constant, cosine)",
-                field="lr_schedule",
-                value=repr(self.lr_schedule),
-                allowed="constant, cosine",
-            )
-        for name, choices in (("precision", PRECISIONS), ("engine", ENGINES)):
-            value = getattr(self, name)
-            if value not in choices:
-                raise InvalidValueError(
-                    f"invalid value for {name!r}: {value!r} (allowed: {', '.join(choices)})",
-                    field=name,
-                    value=repr(value),
-                    allowed=", ".join(choices),
-                )
+        for name, choices in (
+            ("lr_schedule", ("constant", "cosine")),
+            ("precision", PRECISIONS),
+            ("engine", ENGINES),
+        ):
+            _check_choice(name, getattr(self, name), choices)
         if not (math.isfinite(self.noise_sd) and 0.0 <= self.noise_sd <= 10.0):
             raise InvalidValueError(
                 f"invalid value for 'noise_sd': {self.noise_sd!r} (allowed: finite, 0 <= SD <= 10 L/min)",
@@ -117,6 +107,16 @@ class TrainConfig:
                 value=repr(self.lr),
                 allowed="finite, > 0",
             )
+
+
+def _check_choice(name: str, value: object, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise InvalidValueError(
+            f"invalid value for {name!r}: {value!r} (allowed: {', '.join(choices)})",
+            field=name,
+            value=repr(value),
+            allowed=", ".join(choices),
+        )
 
 
 #: Training arithmetic choices of `TrainConfig.precision`.
@@ -266,13 +266,7 @@ def predict(
     folded, as `lvadcore.export.save` writes it) and run by the Rust `CnnModel` the control loop
     uses, which agrees with torch to 1e-4 mmHg (the export parity test) and was 6.5x faster on
     22,000 windows with one thread (1.0 s against 6.8 s): cross-validation predicts its folds so."""
-    if engine not in ("torch", "rust"):
-        raise InvalidValueError(
-            f"invalid value for 'engine': {engine!r} (allowed: torch, rust)",
-            field="engine",
-            value=repr(engine),
-            allowed="torch, rust",
-        )
+    _check_choice("engine", engine, ("torch", "rust"))
     model.eval()
     if engine == "rust":
         import tempfile
