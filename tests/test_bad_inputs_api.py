@@ -347,6 +347,8 @@ PROTOCOL_CASES: list[Case] = [
     ),
     ("preload_band inf", proto(preload_band=(4.0, math.inf)), InvalidValueError, ["preload_band", "inf"]),
     ("preload_band scalar", proto(preload_band=4.0), InvalidValueError, ["preload_band", "4.0"]),
+    ("band_first text", proto(band_first="yes"), InvalidValueError, ["band_first", "'yes'", "true or false"]),
+    ("band_first int", proto(band_first=1), InvalidValueError, ["band_first", "1", "true or false"]),
     (
         "target_band reversed",
         proto(target_band=(16.0, 4.0)),

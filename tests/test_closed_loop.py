@@ -165,3 +165,32 @@ def test_target_band_clamps_the_target_and_reports_the_rule_value() -> None:
         # target, not the rule's: measured 16.63 for 16.72 and 10.29 for 10.72 mmHg.
         last5 = float(np.asarray(res["beats"])[-5:, BC["preload"]].mean())
         assert abs(last5 - want) < 1.0 and abs(last5 - rule) > 2.0, (last5, want, rule)
+
+
+def _tuned_candidate(res: dict[str, Any]) -> tuple[float, float]:
+    """(speed, preload of the last 5 beats) of the candidate a tune job picked."""
+    rows = np.asarray(res["candidates"])
+    row = rows[np.argmin(np.abs(rows[:, 0] - res["speed"]))]
+    return float(row[0]), float(row[3])
+
+
+def test_band_first_tuning_trades_the_box_for_the_band() -> None:
+    # Patient 24 of the paper's unseen test cohort (seed 1001): inside the CO/MAP box every speed
+    # leaves preload above 16 mmHg (28 at the box's pick), so box-first tuning starts it congested
+    # and band-first tuning picks a faster speed (outside the box) whose preload is in the band.
+    params = make_cohort(30, seed=1001).params(24)
+    box, first = (
+        _core.run_job(Protocol(kind="paper", preload_band=(4.0, 16.0), band_first=bf).tune_job(params))
+        for bf in (False, True)
+    )
+    (s_box, p_box), (s_first, p_first) = _tuned_candidate(box), _tuned_candidate(first)  # type: ignore[arg-type]
+    assert box["in_box"] and p_box > 20.0
+    assert not first["in_box"] and 4.0 <= p_first <= 16.0 and s_first > s_box
+    # Every in-box candidate is above the band, so no rule could have stayed inside the box.
+    rows = np.asarray(box["candidates"])
+    co, mp, pre = rows[:, 1], rows[:, 2], rows[:, 3]
+    inside = (co >= 4.0) & (co <= 6.0) & (mp >= 70.0) & (mp <= 90.0)
+    assert inside.any() and (pre[inside] > 16.0).all()
+    # Without a band, band_first changes nothing.
+    plain = _core.run_job(Protocol(kind="paper", band_first=True).tune_job(params))
+    assert plain["speed"] == _core.run_job(PAPER.tune_job(params))["speed"]

@@ -118,6 +118,22 @@ def test_fingerprints_follow_the_dependencies() -> None:
     assert fps3 == fps
 
 
+def test_protocol_bands_reach_the_test_protocol_and_only_the_evaluation() -> None:
+    base = tiny()
+    proto = reproduce.test_protocol(base)
+    assert proto.preload_band is None and proto.target_band is None and not proto.band_first  # the paper's
+    banded = tiny(protocol={"tuning_band": [4.0, 14.0], "target_band": [4.0, 14.0], "band_first": True})
+    proto = reproduce.test_protocol(banded)
+    assert proto.preload_band == (4.0, 14.0) and proto.target_band == (4.0, 14.0) and proto.band_first
+    fps: dict[str, str] = {}
+    fps2: dict[str, str] = {}
+    for s in reproduce.STAGES:
+        fps[s] = reproduce.fingerprint(base, s, fps)
+        fps2[s] = reproduce.fingerprint(banded, s, fps2)
+    # The bands change the evaluation and the report, not the training data, the CV or the model.
+    assert [fps[s] == fps2[s] for s in reproduce.STAGES] == [True, True, True, False, False]
+
+
 def test_print_config_round_trips(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     for full in (False, True):
         path = tmp_path / f"c{full}.toml"

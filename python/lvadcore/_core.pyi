@@ -97,6 +97,7 @@ class _Protocol(TypedDict, total=False):
     target: tuple[float, float]
     grid_step: float
     preload_band: tuple[float, float] | None
+    band_first: bool
     target_band: tuple[float, float] | None
 
 class _Controller(TypedDict, total=False):

@@ -65,7 +65,7 @@ def unknown_name(kind: str, name: object, known: Iterable[str]) -> UnknownNameEr
     known = list(known)
     name = name if isinstance(name, str) else repr(name)  # difflib compares strings only
     near = close_matches(name, known)
-    listing = ", ".join(known) if len(known) <= 12 else f"{len(known)} names, see lvadcore.parameter_table()"
+    listing = ", ".join(known) if len(known) <= 20 else f"{len(known)} names, see lvadcore.parameter_table()"
     if near:
         hint = "did you mean " + ", ".join(repr(n) for n in near) + f"? (known: {listing})"
     else:

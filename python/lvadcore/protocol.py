@@ -10,7 +10,10 @@
 
 Defaults are the paper's: 25, 50, 70 and 120 s; CO 4-6 L/min, MAP 70-90 mmHg, target (5, 80).
 `preload_band` (mmHg, default None = the paper's rule) is an optional clinical refinement of the
-tuning: among the speeds inside the box, those whose preload lies in the band come first.
+tuning: among the speeds inside the box, those whose preload lies in the band come first. With
+`band_first` as well, the band outranks the box: speeds whose preload is in the band come first
+(inside the box, then nearest to it), then the speed nearest to the band, so a patient whose preload
+is above the band at every speed inside the box is tuned faster instead of starting congested.
 `target_band` (mmHg, default None = the paper's rule) clamps the controller's target preload into
 the band: a patient whose preload at the tuned speed is already below the suction or above the
 congestion threshold gets a target inside it instead of holding that preload (an assumption beyond
@@ -45,6 +48,7 @@ class Protocol:
     grid_step: float = 100.0
     dt: float | None = None
     preload_band: tuple[float, float] | None = None
+    band_first: bool = False
     target_band: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
@@ -74,6 +78,13 @@ class Protocol:
         object.__setattr__(self, "co_range", _pair("co_range", self.co_range, "L/min", ordered=True))
         object.__setattr__(self, "map_range", _pair("map_range", self.map_range, "mmHg", ordered=True))
         object.__setattr__(self, "target", _pair("target", self.target, "(CO L/min, MAP mmHg)"))
+        if not isinstance(self.band_first, bool):
+            raise InvalidValueError(
+                f"invalid value for 'band_first': {self.band_first!r} (allowed: true or false)",
+                "band_first",
+                repr(self.band_first),
+                "true or false",
+            )
         for name in ("preload_band", "target_band"):
             if getattr(self, name) is not None:
                 object.__setattr__(self, name, _pair(name, getattr(self, name), "mmHg", ordered=True))
@@ -114,6 +125,7 @@ class Protocol:
             "target": self.target,
             "grid_step": self.grid_step,
             "preload_band": self.preload_band,
+            "band_first": self.band_first,
             "target_band": self.target_band,
         }
 

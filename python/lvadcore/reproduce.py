@@ -86,7 +86,14 @@ def test_protocol(cfg: Config) -> Protocol:
         map_range=tuple(p["map_range"]),
         target=tuple(p["target"]),
         grid_step=p["grid_step"],
+        preload_band=_band(p.get("tuning_band", "off")),
+        band_first=bool(p.get("band_first", False)),
+        target_band=_band(p.get("target_band", "off")),
     )
+
+
+def _band(v: Any) -> tuple[float, float] | None:
+    return None if v == "off" else (float(v[0]), float(v[1]))
 
 
 def interpretation(cfg: Config) -> Interpretation:

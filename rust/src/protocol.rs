@@ -7,7 +7,10 @@
 //! around the best. Selection: inside the box, the one closest to the target point (distance with
 //! CO in units of 1 L/min and MAP in units of 10 mmHg); if none is inside, the one nearest the box
 //! in the same units, flagged `in_box = false`. With the optional `preload_band`, speeds inside the
-//! box whose preload lies in the band come first (then the nearest to the band).
+//! box whose preload lies in the band come first (then the nearest to the band). With `band_first`
+//! as well, the band outranks the box: speeds whose preload is in the band come first (inside the
+//! box, then nearest to it), then the speed nearest to the band, so a patient whose preload is above
+//! the band at every speed inside the box gets a faster speed instead [ASSUMED, beyond the paper].
 
 use crate::beats::Beat;
 use crate::control::{clamp_to_band, Controller};
@@ -32,6 +35,9 @@ pub struct Protocol {
     /// Optional preload band (mmHg) preferred among the speeds inside the box; `None` is the
     /// paper's rule (CO/MAP only).
     pub preload_band: Option<(f64, f64)>,
+    /// With a `preload_band`: rank the band before the CO/MAP box (see the module doc); `false` is
+    /// the box first. No effect without a band.
+    pub band_first: bool,
     /// Optional band (mmHg) the controller's target preload is clamped into; `None` is the
     /// paper's rule (the mean of the last 5 beats before the controller, whatever its value).
     pub target_band: Option<(f64, f64)>,
@@ -48,6 +54,7 @@ impl Default for Protocol {
             target: (5.0, 80.0),
             grid_step: 100.0,
             preload_band: None,
+            band_first: false,
             target_band: None,
         }
     }
@@ -117,6 +124,25 @@ impl Protocol {
             .max(0.0))
             / 10.0;
         (dt, (dx * dx + dy * dy).sqrt())
+    }
+
+    /// The tuning's sort key of a candidate (lower is better; compared lexicographically).
+    fn rank(&self, k: &Candidate) -> [f64; 5] {
+        let (dt, db) = self.distances(k.co, k.map);
+        let outside = |d: f64| if d > 0.0 { 1.0 } else { 0.0 };
+        // Optional clinical refinement: the distance (mmHg) of the preload to the band.
+        let dp = self
+            .preload_band
+            .map(|(lo, hi)| (lo - k.preload).max(k.preload - hi).max(0.0));
+        match dp {
+            // Band first: in the band (inside the box by the paper's rule, then nearest to the
+            // box), then nearest to the band.
+            Some(dp) if self.band_first => [outside(dp), dp, outside(db), db, dt],
+            _ if db > 0.0 => [2.0, db, 0.0, 0.0, 0.0],
+            // Inside the box: in the band first, then the paper's closest-to-target rule.
+            Some(dp) => [outside(dp), dp, dt, 0.0, 0.0],
+            None => [0.0, dt, 0.0, 0.0, 0.0],
+        }
     }
 }
 
@@ -203,25 +229,11 @@ pub fn tune_speed(
         s += protocol.grid_step;
     }
     let pick = |c: &[Candidate]| -> Candidate {
-        let key = |k: &Candidate| {
-            let (dt, db) = protocol.distances(k.co, k.map);
-            if db > 0.0 {
-                return (2.0, db, 0.0);
-            }
-            match protocol.preload_band {
-                // Optional clinical refinement: inside the box, prefer speeds whose preload is in
-                // the band (distance in mmHg), then the paper's closest-to-target rule.
-                Some((lo, hi)) => {
-                    let dp = (lo - k.preload).max(k.preload - hi).max(0.0);
-                    (if dp > 0.0 { 1.0 } else { 0.0 }, dp, dt)
-                }
-                None => (0.0, dt, 0.0),
-            }
-        };
         *c.iter()
             .min_by(|a, b| {
-                key(a)
-                    .partial_cmp(&key(b))
+                protocol
+                    .rank(a)
+                    .partial_cmp(&protocol.rank(b))
                     .unwrap_or(std::cmp::Ordering::Equal)
             })
             .unwrap_or(&c[0])
@@ -362,4 +374,87 @@ pub fn run_protocol(
         tuning,
         controller: name,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cand(speed: f64, co: f64, map: f64, preload: f64) -> Candidate {
+        Candidate {
+            speed,
+            co,
+            map,
+            preload,
+        }
+    }
+
+    /// The index of the candidate the rule picks.
+    fn best(p: &Protocol, c: &[Candidate]) -> usize {
+        (0..c.len())
+            .min_by(|&a, &b| p.rank(&c[a]).partial_cmp(&p.rank(&c[b])).unwrap())
+            .unwrap()
+    }
+
+    /// A congested patient: inside the box preload is above 16 mmHg at every speed; a faster
+    /// speed outside the box (CO above 6 L/min) brings it into the band.
+    fn congested() -> Vec<Candidate> {
+        vec![
+            cand(2200.0, 4.2, 72.0, 27.0),
+            cand(2400.0, 5.0, 80.0, 22.0), // closest to the target point
+            cand(2600.0, 5.8, 86.0, 18.0), // in the box, nearest to the band
+            cand(2800.0, 6.4, 91.0, 14.0), // in the band, 0.4 L/min and 1 mmHg outside the box
+            cand(3000.0, 7.0, 95.0, 10.0), // in the band, further outside the box
+        ]
+    }
+
+    #[test]
+    fn paper_rule_is_the_closest_to_target_inside_the_box() {
+        assert_eq!(best(&Protocol::default(), &congested()), 1);
+    }
+
+    #[test]
+    fn band_inside_the_box_prefers_the_nearest_to_the_band() {
+        let p = Protocol {
+            preload_band: Some((4.0, 16.0)),
+            ..Protocol::default()
+        };
+        assert_eq!(best(&p, &congested()), 2);
+    }
+
+    #[test]
+    fn band_first_leaves_the_box_for_the_band() {
+        let p = Protocol {
+            preload_band: Some((4.0, 16.0)),
+            band_first: true,
+            ..Protocol::default()
+        };
+        assert_eq!(best(&p, &congested()), 3);
+        // With an in-band speed inside the box, band first picks as the box-first rule does.
+        let mut c = congested();
+        c.push(cand(2500.0, 5.5, 84.0, 15.0));
+        c.push(cand(2550.0, 5.6, 85.0, 15.5));
+        assert_eq!(best(&p, &c), 5);
+        let box_first = Protocol {
+            band_first: false,
+            ..p
+        };
+        assert_eq!(best(&box_first, &c), 5);
+        // No speed in the band at all: the nearest to the band, in or out of the box.
+        let none: Vec<Candidate> = congested()
+            .into_iter()
+            .map(|k| cand(k.speed, k.co, k.map, k.preload + 10.0))
+            .collect();
+        assert_eq!(best(&p, &none), 4);
+        assert_eq!(best(&box_first, &none), 2);
+    }
+
+    #[test]
+    fn band_first_without_a_band_is_the_paper_rule() {
+        let p = Protocol {
+            band_first: true,
+            ..Protocol::default()
+        };
+        assert_eq!(best(&p, &congested()), 1);
+    }
 }

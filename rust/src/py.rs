@@ -596,6 +596,7 @@ fn protocol_from_dict(d: &Bound<'_, PyDict>) -> PyResult<Protocol> {
         target: get(d, "target", Some(def.target))?,
         grid_step: get(d, "grid_step", Some(def.grid_step))?,
         preload_band: get(d, "preload_band", Some(def.preload_band))?,
+        band_first: get(d, "band_first", Some(def.band_first))?,
         target_band: get(d, "target_band", Some(def.target_band))?,
     })
 }

@@ -34,6 +34,13 @@ def add_band_arguments(parser: argparse.ArgumentParser, default: str | None = No
         f"prefer those whose preload (mmHg) is in LO..HI (default: {why})",
     )
     parser.add_argument(
+        "--tune-band-first",
+        action="store_true",
+        help="with --tune-preload-band: rank the preload band before the CO/MAP box, so a patient "
+        "whose preload is above the band at every speed inside the box is tuned faster (default: "
+        "the box first)",
+    )
+    parser.add_argument(
         "--target-band",
         metavar="LO,HI",
         default=default,

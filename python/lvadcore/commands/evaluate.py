@@ -81,6 +81,7 @@ def run(args: argparse.Namespace) -> int:
         t_scenario=args.t_scenario,
         t_end=args.t_end,
         preload_band=parse_band("tune_preload_band", args.tune_preload_band),
+        band_first=args.tune_band_first,
         target_band=parse_band("target_band", args.target_band),
     )
     ev = evaluate(
