@@ -468,6 +468,36 @@ REPRO_ROWS: list[tuple[str, str, type[LvadError], list[str]]] = [
         ["training.lr_schedule", "'step'", "constant, cosine"],
     ),
     ("iterations zero", "[training]\niterations = 0\n", InvalidValueError, ["training.iterations", "0"]),
+    (
+        "bn_recalibrate negative",
+        "[training]\nbn_recalibrate = -1\n",
+        InvalidValueError,
+        ["training.bn_recalibrate", "-1", ">= 0"],
+    ),
+    (
+        "tuning_band reversed",
+        "[protocol]\ntuning_band = [14.0, 4.0]\n",
+        InvalidValueError,
+        ["protocol.tuning_band", "[14.0, 4.0]", "low < high"],
+    ),
+    (
+        "target_band word",
+        "[protocol]\ntarget_band = 'on'\n",
+        InvalidValueError,
+        ["protocol.target_band", "'on'", "'off' or [low, high]"],
+    ),
+    (
+        "target_band above range",
+        "[protocol]\ntarget_band = [4.0, 99.0]\n",
+        InvalidValueError,
+        ["target_band[1]", "99.0"],
+    ),
+    (
+        "band_first text",
+        "[protocol]\nband_first = 'yes'\n",
+        InvalidValueError,
+        ["protocol.band_first", "true or false"],
+    ),
     ("cv mode unknown", "[cv]\nmode = 'loo'\n", InvalidValueError, ["cv.mode", "'loo'", "random, patient"]),
     ("folds one", "[cv]\nfolds = 1\n", InvalidValueError, ["cv.folds", "1", ">= 2"]),
     (

@@ -339,3 +339,62 @@ def test_fold_workers() -> None:
         assert e.value.field == "workers"
     with pytest.raises(InvalidValueError, match="workers"):
         cross_validate(_fake(4, 1, 2), "patient", folds=2, workers=0)
+
+
+def test_batch_norm_recalibration_is_the_batch_statistics_of_the_final_weights() -> None:
+    from lvadcore.model import PreloadCnn
+    from lvadcore.train import recalibrate_batch_norm
+
+    rng = np.random.default_rng(5)
+    x = rng.normal(0.0, 1.0, (300, 600)).astype(np.float32)
+    torch.manual_seed(0)
+    model = PreloadCnn()
+    weights = {
+        k: v.clone() for k, v in model.state_dict().items() if "running" not in k and "tracked" not in k
+    }
+    norms = [m for m in model.modules() if isinstance(m, torch.nn.BatchNorm1d)]
+    momenta = [m.momentum for m in norms]
+    # One batch holding every window: the statistics are those of the whole set, computed by hand
+    # from the input of the first batch norm (the first convolution's output).
+    seen: list[Any] = []
+    hook = norms[0].register_forward_pre_hook(lambda _m, a: seen.append(a[0].detach().double()))
+    recalibrate_batch_norm(model, x, batches=1, batch_size=len(x), seed=0)
+    hook.remove()
+    z = seen[0]
+    assert z.shape[0] == len(x)
+    mean = z.mean(dim=(0, 2))
+    var = z.var(dim=(0, 2), unbiased=True)
+    assert torch.allclose(norms[0].running_mean.double(), mean, rtol=1e-5, atol=1e-6)
+    assert torch.allclose(norms[0].running_var.double(), var, rtol=1e-4, atol=1e-6)
+    assert not model.training and [m.momentum for m in norms] == momenta
+    after = model.state_dict()
+    assert all(torch.equal(after[k], v) for k, v in weights.items())  # weights untouched
+    # Several batches: the plain average of the batch means, deterministic for a seed.
+    recalibrate_batch_norm(model, x, batches=3, batch_size=100, seed=1)
+    first = [m.running_mean.clone() for m in norms]
+    recalibrate_batch_norm(model, x, batches=3, batch_size=100, seed=1)
+    assert all(torch.equal(a, m.running_mean) for a, m in zip(first, norms, strict=True))
+    model.eval()
+    seen.clear()
+    model.train()
+    hook = norms[0].register_forward_pre_hook(lambda _m, a: seen.append(a[0].detach().double()))
+    gen = torch.Generator().manual_seed(2)
+    perm = torch.randperm(len(x), generator=gen)
+    with torch.no_grad():
+        for i in range(3):
+            model.forward_normalised(torch.from_numpy(x)[perm[100 * i : 100 * (i + 1)]])
+    hook.remove()
+    by_batch = torch.stack([s.mean(dim=(0, 2)) for s in seen]).mean(0)
+    assert torch.allclose(first[0].double(), by_batch, rtol=1e-5, atol=1e-6)
+
+
+def test_fit_with_recalibration_changes_only_the_batch_norm_statistics(cohort: Windows) -> None:
+    cfg = replace(QUICK, iterations=20)
+    plain = fit(cohort.x, cohort.y, None, cfg).model.state_dict()
+    recal = fit(cohort.x, cohort.y, None, replace(cfg, bn_recalibrate=4)).model.state_dict()
+    stats = [k for k in plain if "running" in k or "num_batches" in k]
+    assert stats and all(torch.equal(plain[k], recal[k]) for k in plain if k not in stats)
+    assert any(not torch.equal(plain[k], recal[k]) for k in stats)
+    for bad in (-1, True, 2.0):
+        with pytest.raises(InvalidValueError, match="bn_recalibrate"):
+            TrainConfig(bn_recalibrate=bad)  # type: ignore[arg-type]

@@ -9,7 +9,7 @@ Sections and keys (the defaults are `--quick`'s; `--full` uses the paper's sizes
     [protocol]      t_pump_on, t_control, t_scenario, t_end (s), co_range, map_range, target, grid_step
     [windows]       length (samples of pump flow at 200 Hz fed to the CNN)
     [network]       fc, slope, dropout, batch_norm (`lvadcore.model.CnnConfig`; the convolutions are Fig. 3's)
-    [training]      iterations, batch_size, lr, lr_schedule, seed, precision
+    [training]      iterations, batch_size, lr, lr_schedule, seed, bn_recalibrate, precision
     [cv]            mode ("random": the paper's split of runs; "patient": split of patients), folds
     [controller]    law, update, u_scale and [controller.settings] (`lvadcore.control.ControllerConfig`)
 
@@ -82,6 +82,19 @@ def boolean(where: str, v: object) -> bool:
     if not isinstance(v, bool):
         raise _bad(where, v, "true or false")
     return v
+
+
+def band(where: str, v: object) -> str | list[float]:
+    """A preload band: "off", or [low, high] in mmHg with -20 <= low < high <= 60."""
+    allowed = "'off' or [low, high] mmHg with -20 <= low < high <= 60"
+    if v == "off":
+        return "off"
+    if not isinstance(v, list) or len(v) != 2:
+        raise _bad(where, v, allowed)
+    lo, hi = (real(-20.0, 60.0, unit="mmHg")(f"{where}[{i}]", x) for i, x in enumerate(v))
+    if not lo < hi:
+        raise _bad(where, v, allowed)
+    return [lo, hi]
 
 
 def real_list(item: Check, n: int | None = None, allowed: str = "") -> Check:
@@ -179,6 +192,15 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "map_range": Key(real_list(real(0.0, 200.0), 2), "speed tuning: MAP box, mmHg"),
         "target": Key(real_list(real(0.0, 200.0), 2), "speed tuning: (CO, MAP) aimed at inside the box"),
         "grid_step": Key(real(1.0, 1000.0, unit="rpm"), "speed tuning grid, rpm"),
+        "tuning_band": Key(
+            band, "speed tuning: prefer speeds whose preload is in [lo, hi] mmHg ('off': the paper's rule)"
+        ),
+        "band_first": Key(
+            boolean, "speed tuning: rank tuning_band before the CO/MAP box (false: the box first)"
+        ),
+        "target_band": Key(
+            band, "clamp the controller's target preload into [lo, hi] mmHg ('off': the paper's rule)"
+        ),
     },
     "windows": {
         "length": Key(integer(16, 4000), "CNN input: samples of pump flow at 200 Hz ending at a peak")
@@ -195,6 +217,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "lr": Key(real(0.0, 1.0, lo_open=True), "learning rate"),
         "lr_schedule": Key(choice("constant", "cosine"), "learning-rate schedule"),
         "seed": Key(integer(0), "seed of folds, initialisation, batches and dropout"),
+        "bn_recalibrate": Key(
+            integer(0),
+            "batch-norm statistics re-estimated over this many training batches after training (0: off)",
+        ),
         "precision": Key(
             choice("fp32", "bf16"), "training arithmetic: fp32, or bf16 autocast (about 2x faster)"
         ),
@@ -244,15 +270,22 @@ FULL: dict[str, dict[str, Any]] = {
         "map_range": [70.0, 90.0],
         "target": [5.0, 80.0],
         "grid_step": 100.0,
+        "tuning_band": "off",
+        "band_first": False,
+        "target_band": "off",
     },
     "windows": {"length": 600},
     "network": {"fc": [100, 20], "slope": 0.01, "dropout": 0.2, "batch_norm": True},
     "training": {
         "iterations": 1000,
         "batch_size": 1102,
-        "lr": 1e-3,
-        "lr_schedule": "constant",
+        # The paper states no learning rate or schedule. A cosine decay from 3e-3 was picked by
+        # `scripts/lr_study.py` on random fold 1 (validation RMSE 1.46 mmHg against 2.03 for a
+        # constant 1e-3, MATLAB's default, which earlier versions assumed) [ASSUMED].
+        "lr": 3e-3,
+        "lr_schedule": "cosine",
         "seed": 0,
+        "bn_recalibrate": 0,
         "precision": "bf16",
     },
     "cv": {"mode": "random", "folds": 10},

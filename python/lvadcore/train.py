@@ -76,16 +76,21 @@ class TrainConfig:
     # further from the fp32 gradient than eager bf16's (relative error 7.9 % against 8.1 % on one
     # batch of 1102), so the gap may be run-to-run spread; until more runs settle it, opt-in only.
     engine: str = "auto"
+    # Batch-norm recalibration after the last iteration: every BatchNorm's running mean and variance
+    # re-estimated as the plain average over this many training batches (train-mode statistics of the
+    # final weights, dropout off, float32), see `recalibrate_batch_norm`. 0: off (the running averages
+    # that training leaves, torch's and MATLAB's default).
+    bn_recalibrate: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("iterations", "batch_size", "threads"):
+        for name, lo in (("iterations", 1), ("batch_size", 1), ("threads", 1), ("bn_recalibrate", 0)):
             v = getattr(self, name)
-            if not (isinstance(v, int) and v >= 1):
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= lo):
                 raise InvalidValueError(
-                    f"invalid value for {name!r}: {v!r} (allowed: an integer >= 1)",
+                    f"invalid value for {name!r}: {v!r} (allowed: an integer >= {lo})",
                     field=name,
                     value=repr(v),
-                    allowed="integer >= 1",
+                    allowed=f"integer >= {lo}",
                 )
         for name, choices in (
             ("lr_schedule", ("constant", "cosine")),
@@ -244,8 +249,46 @@ def fit(
                 bar.set_postfix(loss=f"{losses[it]:.4f}")
     if bar is not None:
         bar.close()
+    if cfg.bn_recalibrate > 0:
+        recalibrate_batch_norm(model, xs, cfg.bn_recalibrate, batch, cfg.seed)
     model.eval()
     return FitResult(model, losses, time.perf_counter() - t0)
+
+
+@torch.no_grad()
+def recalibrate_batch_norm(
+    model: PreloadCnn, x: torch.Tensor | NDArray[np.float32], batches: int, batch_size: int, seed: int = 0
+) -> None:
+    """Re-estimate the running statistics of every BatchNorm layer from the final weights.
+
+    Training leaves each running mean and variance as an exponential average (momentum 0.1) of
+    batch statistics computed with earlier weights, so with a high learning rate at the end of
+    training the statistics inference uses lag the weights. This resets them and averages the
+    batch statistics of `batches` batches of `batch_size` windows of `x` (drawn without
+    replacement by a generator seeded with `seed`, so deterministic) in float32 with dropout off,
+    then leaves the model in eval mode. The weights are not changed."""
+    xs = torch.as_tensor(np.ascontiguousarray(x, dtype=np.float32)) if isinstance(x, np.ndarray) else x
+    norms = [m for m in model.modules() if isinstance(m, torch.nn.BatchNorm1d)]
+    if not norms or batches <= 0:
+        model.eval()
+        return
+    momenta = [m.momentum for m in norms]
+    model.eval()
+    for m in norms:
+        m.reset_running_stats()
+        m.momentum = None  # cumulative average over the batches below
+        m.train()
+    gen = torch.Generator().manual_seed(seed + 1)
+    batch = min(batch_size, len(xs))
+    perm, pos = torch.randperm(len(xs), generator=gen), 0
+    for _ in range(batches):
+        if pos + batch > len(perm):
+            perm, pos = torch.randperm(len(xs), generator=gen), 0
+        model.forward_normalised(xs[perm[pos : pos + batch]])
+        pos += batch
+    for m, momentum in zip(norms, momenta, strict=True):
+        m.momentum = momentum
+    model.eval()
 
 
 def _bar(progress: bool, total: int, desc: str) -> Any:

@@ -37,9 +37,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--iterations", type=int, default=1000, help="Adam iterations (1000)")
     parser.add_argument("--batch-size", type=int, default=1102, help="batch size (1102)")
-    parser.add_argument("--lr", type=float, default=1e-3, help="learning rate (1e-3)")
-    parser.add_argument("--lr-schedule", default="constant", choices=["constant", "cosine"])
+    parser.add_argument(
+        "--lr",
+        type=float,
+        default=3e-3,
+        help="peak learning rate (3e-3; the paper states none: --lr 1e-3 --lr-schedule constant is "
+        "MATLAB's Adam default)",
+    )
+    parser.add_argument(
+        "--lr-schedule",
+        default="cosine",
+        choices=["constant", "cosine"],
+        help="learning-rate schedule (cosine: decays to 1 %% of --lr over the iterations)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="seed of folds, init, shuffling, dropout (0)")
+    parser.add_argument(
+        "--bn-recalibrate",
+        type=int,
+        default=0,
+        metavar="N",
+        help="after training, re-estimate the batch-norm statistics over N training batches (0: off)",
+    )
     parser.add_argument(
         "--augment-noise",
         type=float,
@@ -130,6 +148,7 @@ def run(args: argparse.Namespace) -> int:
         lr_schedule=args.lr_schedule,
         noise_sd=args.augment_noise,
         precision=args.precision,
+        bn_recalibrate=args.bn_recalibrate,
     )
     settings = WindowSettings(t_pump_on=args.t_pump_on)
     out = Path(args.out)
