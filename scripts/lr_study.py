@@ -18,7 +18,6 @@ import argparse
 import json
 import multiprocessing as mp
 import time
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -30,17 +29,14 @@ TRAIN_SAMPLE = 20_000
 def _run(
     data: str, mode: str, fold: int, setting: str, precision: str, iterations: int, recalibrate: int
 ) -> dict[str, Any]:
-    import torch
-
     from lvadcore.metrics import agreement
     from lvadcore.train import TrainConfig, fit, make_folds, predict, recalibrate_batch_norm
     from lvadcore.windows import load_cohort
 
-    torch.set_num_threads(1)
     schedule, lr = setting.split(":")
     windows = load_cohort(data)
-    cfg = TrainConfig(threads=1, precision=precision, iterations=iterations)
-    cfg = replace(cfg, lr_schedule=schedule, lr=float(lr))
+    # One torch thread (fit sets it), so two settings train side by side.
+    cfg = TrainConfig(threads=1, precision=precision, iterations=iterations, lr_schedule=schedule, lr=float(lr))
     tr, va = make_folds(windows, mode, 10, cfg.seed)[fold - 1]
     res = fit(windows.x[tr], windows.y[tr], None, cfg)
     sample = np.random.default_rng(0).choice(tr, size=min(TRAIN_SAMPLE, len(tr)), replace=False)

@@ -74,6 +74,18 @@ def unknown_name(kind: str, name: object, known: Iterable[str]) -> UnknownNameEr
     return UnknownNameError(f"unknown {kind} {name!r}; {hint}", field=kind, value=name, allowed=allowed)
 
 
+def check_choice(field: str, value: object, choices: Iterable[str]) -> None:
+    """An InvalidValueError naming `field`, `value` and the choices unless `value` is one of them."""
+    choices = tuple(choices)
+    if value not in choices:
+        raise InvalidValueError(
+            f"invalid value for {field!r}: {value!r} (allowed: {', '.join(choices)})",
+            field=field,
+            value=repr(value),
+            allowed=", ".join(choices),
+        )
+
+
 def as_real(field: str, value: object, allowed: str) -> float:
     """`value` as a finite float, or an InvalidValueError naming field, value and what is allowed.
 

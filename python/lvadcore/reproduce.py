@@ -86,13 +86,14 @@ def test_protocol(cfg: Config) -> Protocol:
         map_range=tuple(p["map_range"]),
         target=tuple(p["target"]),
         grid_step=p["grid_step"],
-        preload_band=_band(p.get("tuning_band", "off")),
-        band_first=bool(p.get("band_first", False)),
-        target_band=_band(p.get("target_band", "off")),
+        preload_band=_band(p["tuning_band"]),
+        band_first=p["band_first"],
+        target_band=_band(p["target_band"]),
     )
 
 
 def _band(v: Any) -> tuple[float, float] | None:
+    """A checked `[protocol]` band ("off" or [low, high]) as `Protocol` takes it."""
     return None if v == "off" else (float(v[0]), float(v[1]))
 
 

@@ -61,7 +61,7 @@ from os import PathLike
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
-from lvadcore._spec import as_real, param_index, param_specs, unknown_name
+from lvadcore._spec import as_real, check_choice, param_index, param_specs, unknown_name
 from lvadcore.errors import FormatError, InvalidValueError, UnknownNameError
 
 #: dyn*s/cm^5 per mmHg*s/mL.
@@ -153,14 +153,7 @@ class Interpretation:
 
     def __post_init__(self) -> None:
         for name, allowed in self.CHOICES.items():
-            v = getattr(self, name)
-            if v not in allowed:
-                raise InvalidValueError(
-                    f"invalid value for {name!r}: {v!r} (allowed: {', '.join(allowed)})",
-                    field=name,
-                    value=repr(v),
-                    allowed=", ".join(allowed),
-                )
+            check_choice(name, getattr(self, name), allowed)
         tau = as_real("tau", self.tau, "finite, > 0 s")
         if tau <= 0:
             raise InvalidValueError(

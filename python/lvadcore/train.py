@@ -24,7 +24,7 @@ import json
 import math
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -33,6 +33,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from lvadcore._spec import check_choice
 from lvadcore.errors import InvalidValueError
 from lvadcore.metrics import agreement, table
 from lvadcore.model import CnnConfig, PreloadCnn
@@ -97,7 +98,7 @@ class TrainConfig:
             ("precision", PRECISIONS),
             ("engine", ENGINES),
         ):
-            _check_choice(name, getattr(self, name), choices)
+            check_choice(name, getattr(self, name), choices)
         if not (math.isfinite(self.noise_sd) and 0.0 <= self.noise_sd <= 10.0):
             raise InvalidValueError(
                 f"invalid value for 'noise_sd': {self.noise_sd!r} (allowed: finite, 0 <= SD <= 10 L/min)",
@@ -112,16 +113,6 @@ class TrainConfig:
                 value=repr(self.lr),
                 allowed="finite, > 0",
             )
-
-
-def _check_choice(name: str, value: object, choices: tuple[str, ...]) -> None:
-    if value not in choices:
-        raise InvalidValueError(
-            f"invalid value for {name!r}: {value!r} (allowed: {', '.join(choices)})",
-            field=name,
-            value=repr(value),
-            allowed=", ".join(choices),
-        )
 
 
 #: Training arithmetic choices of `TrainConfig.precision`.
@@ -216,7 +207,7 @@ def fit(
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     loss_fn = torch.nn.MSELoss()
     batch = min(cfg.batch_size, len(xs))
-    perm, pos = torch.randperm(len(xs), generator=gen), 0
+    batches = _batch_indices(len(xs), batch, gen)
     losses = np.zeros(cfg.iterations)
     bar = _bar(progress, cfg.iterations, desc)
     t0 = time.perf_counter()
@@ -226,10 +217,7 @@ def fit(
         compiled = _compiled_forward(cfg.precision)
         forward = lambda xb: compiled(model, xb)  # noqa: E731
     for it in range(cfg.iterations):
-        if pos + batch > len(perm):
-            perm, pos = torch.randperm(len(xs), generator=gen), 0
-        idx = perm[pos : pos + batch]
-        pos += batch
+        idx = next(batches)
         if cfg.lr_schedule == "cosine":
             for group in opt.param_groups:
                 group["lr"] = cfg.lr * (0.01 + 0.99 * 0.5 * (1.0 + math.cos(math.pi * it / cfg.iterations)))
@@ -278,17 +266,23 @@ def recalibrate_batch_norm(
         m.reset_running_stats()
         m.momentum = None  # cumulative average over the batches below
         m.train()
-    gen = torch.Generator().manual_seed(seed + 1)
-    batch = min(batch_size, len(xs))
-    perm, pos = torch.randperm(len(xs), generator=gen), 0
+    draw = _batch_indices(len(xs), min(batch_size, len(xs)), torch.Generator().manual_seed(seed + 1))
     for _ in range(batches):
-        if pos + batch > len(perm):
-            perm, pos = torch.randperm(len(xs), generator=gen), 0
-        model.forward_normalised(xs[perm[pos : pos + batch]])
-        pos += batch
+        model.forward_normalised(xs[next(draw)])
     for m, momentum in zip(norms, momenta, strict=True):
         m.momentum = momentum
     model.eval()
+
+
+def _batch_indices(n: int, batch: int, gen: torch.Generator) -> Iterator[torch.Tensor]:
+    """Consecutive slices of `batch` indices of a permutation of range(n) drawn from `gen`, a new
+    permutation whenever the rest of the current one is shorter than a batch (see the module doc)."""
+    perm, pos = torch.randperm(n, generator=gen), 0
+    while True:
+        if pos + batch > len(perm):
+            perm, pos = torch.randperm(n, generator=gen), 0
+        yield perm[pos : pos + batch]
+        pos += batch
 
 
 def _bar(progress: bool, total: int, desc: str) -> Any:
@@ -309,7 +303,7 @@ def predict(
     folded, as `lvadcore.export.save` writes it) and run by the Rust `CnnModel` the control loop
     uses, which agrees with torch to 1e-4 mmHg (the export parity test) and was 6.5x faster on
     22,000 windows with one thread (1.0 s against 6.8 s): cross-validation predicts its folds so."""
-    _check_choice("engine", engine, ("torch", "rust"))
+    check_choice("engine", engine, ("torch", "rust"))
     model.eval()
     if engine == "rust":
         import tempfile
