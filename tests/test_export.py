@@ -192,3 +192,84 @@ def test_estimate_runs_without_torch(tmp_path: Path) -> None:
     assert np.isfinite(doc["overall"]["rmse"])
     est = pd.read_csv(tmp_path / "est.csv")
     assert {"estimated", "measured", "run_id", "t_peak"} <= set(est.columns)
+
+
+@pytest.fixture(scope="module")
+def ensemble(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[Path], Path]:
+    from lvadcore.export import save_ensemble
+
+    d = tmp_path_factory.mktemp("ensemble")
+    members = []
+    for seed in range(3):
+        p = d / f"member_{seed}.safetensors"
+        save(_trained_like(seed), p, train_info={"seed": seed})
+        members.append(p)
+    path = d / "ensemble.safetensors"
+    save_ensemble(members, path, train_info={"source": "test"})
+    return members, path
+
+
+def test_ensemble_is_the_mean_of_its_members(ensemble: tuple[list[Path], Path]) -> None:
+    """numpy and Rust give the members' mean (<= 1e-4 mmHg), and a one-member ensemble is its member."""
+    from lvadcore import _core
+    from lvadcore.export import ENSEMBLE_FORMAT, NumpyEnsemble, ensemble_checksum, load_numpy, save_ensemble
+
+    members, path = ensemble
+    x = _windows(300, seed=4)
+    singles = np.array([NumpyCnn.load(p).predict(x) for p in members])
+    assert float(np.std(singles[0] - singles[1])) > 0.1  # the members differ: the mean means something
+    ens = load_numpy(path)
+    assert isinstance(ens, NumpyEnsemble) and len(ens.members) == 3 and ens.input_length == 600
+    np.testing.assert_allclose(ens.predict(x), singles.mean(axis=0), rtol=0, atol=1e-12)
+    rust = _core.CnnModel(str(path))
+    assert rust.members == 3 and rust.input_length == 600
+    diff = float(np.max(np.abs(rust.predict(x) - singles.mean(axis=0))))
+    print(f"Rust ensemble vs numpy member mean on 300 windows: max |diff| = {diff:.2e} mmHg")
+    assert diff <= 1e-4
+    _, meta = read_safetensors(path)
+    assert meta["format"] == ENSEMBLE_FORMAT and meta["members"] == "3"
+    assert meta["checksum"] == ensemble_checksum([NumpyCnn.load(p).metadata["checksum"] for p in members])
+    assert json.loads(meta["train_info"]) == {"source": "test"}
+    assert json.loads(meta["members.2.train_info"]) == {"seed": 2}
+    one = path.with_name("one.safetensors")
+    save_ensemble(members[:1], one)
+    np.testing.assert_array_equal(
+        _core.CnnModel(str(one)).predict(x), _core.CnnModel(str(members[0])).predict(x)
+    )
+
+
+def test_malformed_ensembles_are_refused(ensemble: tuple[list[Path], Path], tmp_path: Path) -> None:
+    from lvadcore.errors import InvalidValueError
+    from lvadcore.export import NumpyEnsemble, load_rust, save_ensemble, write_safetensors
+
+    members, path = ensemble
+    with pytest.raises(FormatError, match="ensemble file"):
+        NumpyCnn.load(path)
+    with pytest.raises(InvalidValueError, match="members") as e:
+        save_ensemble([], tmp_path / "none.safetensors")
+    assert e.value.field == "members"
+    tensors, meta = read_safetensors(members[0])
+    write_safetensors(tensors, {**meta, "input_length": "601"}, tmp_path / "short.safetensors")
+    with pytest.raises(InvalidValueError, match="input_length") as e:
+        save_ensemble([members[0], tmp_path / "short.safetensors"], tmp_path / "mixed.safetensors")
+    assert e.value.field == "members[1]"
+    assert not (tmp_path / "mixed.safetensors").exists()
+    tensors, meta = read_safetensors(path)
+    cases = {
+        "member checksum": (
+            {**tensors, "members.1.layers.3.bias": tensors["members.1.layers.3.bias"] + np.float32(1e-3)},
+            meta,
+            r"member 1: .*checksum",
+        ),
+        "ensemble checksum": (tensors, {**meta, "checksum": "0" * 64}, "checksum"),
+        "count": (tensors, {**meta, "members": "4"}, "member 3"),
+        "zero members": (tensors, {**meta, "members": "0"}, "members"),
+        "member length": (tensors, {**meta, "input_length": "500"}, "500"),
+    }
+    for name, (t, m, pattern) in cases.items():
+        bad = tmp_path / f"{name.replace(' ', '_')}.safetensors"
+        write_safetensors(t, m, bad)
+        with pytest.raises(FormatError, match=pattern):
+            NumpyEnsemble.load(bad)
+        with pytest.raises(FormatError):  # the Rust loader, behind the numpy checks
+            load_rust(bad)

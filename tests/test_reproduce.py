@@ -101,6 +101,30 @@ def test_rerun_skips_and_a_controller_change_reruns_only_what_depends_on_it(
     assert ev["config"]["controllers"]["measured"]["u_scale"] == pytest.approx(12.0)
 
 
+def test_the_closed_loop_cnn_is_the_fold_ensemble_or_a_final_fit(
+    study: tuple[Path, dict[str, dict[str, Any]]], tmp_path: Path
+) -> None:
+    """By default the model stage averages the CV fold models (no training); `[model] estimator =
+    "final"` trains one CNN on every window instead, and reruns only the model and what follows."""
+    from lvadcore import _core
+    from lvadcore.export import ENSEMBLE_FORMAT, read_safetensors
+
+    src, first = study
+    _, meta = read_safetensors(src / "model" / "model.safetensors")
+    assert meta["format"] == ENSEMBLE_FORMAT and meta["members"] == "2"
+    for m in range(2):
+        _, fold = read_safetensors(src / "cv" / "folds" / f"fold_{m + 1}.safetensors")
+        assert meta[f"members.{m}.checksum"] == fold["checksum"]
+    assert _core.CnnModel(str(src / "model.safetensors")).members == 2
+    assert first["model"]["info"]["estimator"] == "folds" and first["model"]["info"]["fit_seconds"] == 0.0
+    out = tmp_path / "out"
+    shutil.copytree(src, out)
+    final = reproduce.run(tiny(model={"estimator": "final"}), out, progress=False, echo=False)
+    assert [s for s, r in final.items() if not r["skipped"]] == ["model", "evaluate", "report"]
+    assert _core.CnnModel(str(out / "model.safetensors")).members == 1
+    assert final["model"]["info"]["fit_seconds"] > 0 and _finite(final["model"]["info"]["training_rmse"])
+
+
 def test_fingerprints_follow_the_dependencies() -> None:
     base = tiny()
     fps: dict[str, str] = {}
@@ -116,6 +140,14 @@ def test_fingerprints_follow_the_dependencies() -> None:
     for s in reproduce.STAGES:
         fps3[s] = reproduce.fingerprint(threads, s, fps3)
     assert fps3 == fps
+    # The fold ensemble is built from the CV's models: a CV change reaches it, not a final fit.
+    for estimator, model_changes in (("folds", True), ("final", False)):
+        fa: dict[str, str] = {}
+        fb: dict[str, str] = {}
+        for s in reproduce.STAGES:
+            fa[s] = reproduce.fingerprint(tiny(model={"estimator": estimator}), s, fa)
+            fb[s] = reproduce.fingerprint(tiny(model={"estimator": estimator}, cv={"folds": 3}), s, fb)
+        assert fa["cv"] != fb["cv"] and (fa["model"] != fb["model"]) == model_changes
 
 
 def test_protocol_bands_reach_the_test_protocol_and_only_the_evaluation() -> None:

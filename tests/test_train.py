@@ -4,6 +4,7 @@ end-to-end run learns (validation RMSE well below the label SD) in well under a 
 from __future__ import annotations
 
 import os
+import shutil
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -16,8 +17,17 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from lvadcore.errors import InvalidValueError  # noqa: E402
+from lvadcore.export import NumpyCnn  # noqa: E402
 from lvadcore.metrics import agreement  # noqa: E402
-from lvadcore.train import TrainConfig, cross_validate, fit, make_folds, predict, state_digest  # noqa: E402
+from lvadcore.train import (  # noqa: E402
+    TrainConfig,
+    cross_validate,
+    fit,
+    fold_model_paths,
+    make_folds,
+    predict,
+    state_digest,
+)
 from lvadcore.windows import Windows, simulate_windows  # noqa: E402
 
 # Small settings for the fast test: the architecture is the paper's, the optimisation is shorter and
@@ -145,7 +155,7 @@ def test_train_command_writes_its_outputs(tmp_path: Path) -> None:
 
     from lvadcore import _core
     from lvadcore.cli import main
-    from lvadcore.export import NumpyCnn
+    from lvadcore.export import NumpyCnn, NumpyEnsemble, load_numpy
 
     data = tmp_path / "cohort"
     (data / "runs").mkdir(parents=True)
@@ -185,6 +195,7 @@ def test_train_command_writes_its_outputs(tmp_path: Path) -> None:
         "--batch-size",
         "16",
         "--no-progress",
+        "--ensemble",
     ]
     assert main(args) == 0
     doc = json.loads((out_dir / "cv_patient_folds.json").read_text())
@@ -195,13 +206,24 @@ def test_train_command_writes_its_outputs(tmp_path: Path) -> None:
     assert (out_dir / "cv_patient_predictions.npz").is_file()
     info = NumpyCnn.load(out_dir / "model.safetensors").train_info
     assert info["seed"] == 0 and info["cv"]["mode"] == "patient" and info["patients"] == 3
+    # --ensemble: the mean of the three fold models, each kept in DIR/folds.
+    ens = load_numpy(out_dir / "ensemble.safetensors")
+    assert isinstance(ens, NumpyEnsemble) and len(ens.members) == 3 and ens.train_info["patients"] == 3
+    assert sorted(p.name for p in (out_dir / "folds").glob("*.safetensors")) == [
+        f"fold_{i}.safetensors" for i in (1, 2, 3)
+    ]
 
 
 def test_train_command_refuses_bad_settings_before_writing(tmp_path: Path) -> None:
     from lvadcore.cli import main
 
     out = tmp_path / "never"
-    for bad in (["--iterations", "0"], ["--precision", "fp16"], ["--augment-noise", "-1"]):
+    for bad in (
+        ["--iterations", "0"],
+        ["--precision", "fp16"],
+        ["--augment-noise", "-1"],
+        ["--cv", "none", "--ensemble"],
+    ):
         try:
             code = main(["train", "--data", str(tmp_path), "--out", str(out), *bad])
         except SystemExit as e:  # argparse refuses a bad choice itself
@@ -280,7 +302,12 @@ def test_cross_validation_resumes_finished_folds(
 
     cfg = TrainConfig(iterations=3, batch_size=32, seed=2, threads=2)
     first = cross_validate(cohort, "random", folds=4, config=cfg, max_folds=2, resume_dir=tmp_path)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["fold_1.npz", "fold_2.npz"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "fold_1.npz",
+        "fold_1.safetensors",
+        "fold_2.npz",
+        "fold_2.safetensors",
+    ]
 
     # A rerun with the same data and settings trains no fold it has, only the missing ones.
     calls: list[int] = []
@@ -296,6 +323,12 @@ def test_cross_validation_resumes_finished_folds(
     done = first.fold_of >= 0
     np.testing.assert_array_equal(again.predicted[done], first.predicted[done])
     assert again.fold_metrics[:2] == first.fold_metrics and again.fold_seconds[:2] == first.fold_seconds
+    # A fold whose model file is gone, or carries another key, is trained again.
+    calls.clear()
+    (tmp_path / "fold_1.safetensors").unlink()
+    shutil.copyfile(tmp_path / "fold_2.safetensors", tmp_path / "fold_3.safetensors")
+    cross_validate(cohort, "random", folds=4, config=cfg, max_folds=3, resume_dir=tmp_path)
+    assert len(calls) == 1  # fold 1: fold 3's copied file carries the same key (a harmless reuse)
     # Other settings (another seed) make every saved fold stale: all are trained again.
     calls.clear()
     other = TrainConfig(iterations=3, batch_size=32, seed=3, threads=2)
@@ -319,8 +352,12 @@ def test_parallel_folds_are_the_serial_folds(cohort: Windows, tmp_path: Path) ->
         on_fold=lambda i, m, s: seen.append(i),
     )
     assert sorted(seen) == [0, 1, 2]
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["fold_1.npz", "fold_2.npz", "fold_3.npz"]
+    assert sorted(p.name for p in tmp_path.glob("*.npz")) == ["fold_1.npz", "fold_2.npz", "fold_3.npz"]
     np.testing.assert_array_equal(par.predicted, serial.predicted)
+    # Each fold's saved model is the one that made its validation estimates.
+    for i, path in enumerate(fold_model_paths(tmp_path, 3)):
+        va = par.fold_of == i
+        np.testing.assert_allclose(NumpyCnn.load(path).predict(cohort.x[va]), par.predicted[va], atol=1e-3)
     np.testing.assert_array_equal(par.fold_of, serial.fold_of)
     assert par.fold_metrics == serial.fold_metrics
 

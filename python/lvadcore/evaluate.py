@@ -428,7 +428,9 @@ def evaluate(
         "lvadcore_version": __version__,
         "model": str(model_path),
         "model_metadata": {
-            k: v for k, v in _core.CnnModel(str(model_path)).metadata.items() if k != "architecture"
+            k: v
+            for k, v in _core.CnnModel(str(model_path)).metadata.items()
+            if not k.endswith("architecture")
         },
         "cohort": cohort.manifest(),
         "unseen_check": unseen,

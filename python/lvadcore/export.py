@@ -13,7 +13,13 @@ dropout is absent at inference), "input_length", "fs", "input_mean", "input_std"
 concatenated tensor bytes in the order layers.0.weight, layers.0.bias, layers.1.weight, ...
 
 Inference is `y = f((x - input_mean) / input_std) * output_std + output_mean` with zero padding in the
-normalised domain. Reading and the reference forward pass here need numpy only (the safetensors
+normalised domain.
+
+An ensemble file (format "lvadcore-cnn-ensemble-1", `save_ensemble`) holds several such networks:
+member m's tensors and metadata keys under `members.{m}.`, and its own "members" (count), "input_length",
+"fs", "lvadcore_version", "train_info" and "checksum" (SHA-256 hex of the members' checksums, in
+order, concatenated). Its estimate is the mean of the members'; `load_numpy`, `load_rust` and the
+closed loop take either kind. Reading and the reference forward pass here need numpy only (the safetensors
 header is parsed directly), so the core install estimates without torch or safetensors; exporting
 needs torch (the `train` extra).
 """
@@ -24,6 +30,7 @@ import hashlib
 import json
 import os
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -37,6 +44,8 @@ if TYPE_CHECKING:
     from lvadcore.model import PreloadCnn
 
 FORMAT = "lvadcore-cnn-1"
+ENSEMBLE_FORMAT = "lvadcore-cnn-ensemble-1"
+MAX_MEMBERS = 64
 DEFAULT_MODEL = Path(__file__).parent / "data" / "default_cnn.safetensors"
 _NORM_KEYS = ("input_mean", "input_std", "output_mean", "output_std")
 
@@ -145,8 +154,6 @@ def save(
     model: PreloadCnn, path: str | Path, *, fs: float = 200.0, train_info: dict[str, Any] | None = None
 ) -> str:
     """Write `model` (eval-mode semantics) to `path`; returns the checksum."""
-    from safetensors.numpy import save_file
-
     from lvadcore import __version__
 
     arch, tensors = fold(model)
@@ -161,17 +168,90 @@ def save(
         "train_info": json.dumps(train_info or {}),
         "checksum": digest,
     }
+    write_safetensors(tensors, meta, path)
+    return digest
+
+
+def ensemble_checksum(member_checksums: Sequence[str]) -> str:
+    """An ensemble file's checksum: SHA-256 hex of its members' checksums (hex), concatenated."""
+    return hashlib.sha256("".join(member_checksums).encode("ascii")).hexdigest()
+
+
+def save_ensemble(
+    members: Sequence[str | Path], path: str | Path, *, train_info: dict[str, Any] | None = None
+) -> str:
+    """Write the ensemble of the one-network files `members` to `path` (format
+    "lvadcore-cnn-ensemble-1": its estimate is the mean of the members'); returns its checksum.
+
+    Each member is checked as `NumpyCnn.load` checks a file, and all must share the input length
+    and sampling rate. Member m's tensors and metadata are stored under `members.{m}.`, unchanged, so
+    each keeps its own normalisation and checksum. Needs numpy only."""
+    from lvadcore import __version__
+
+    if not 1 <= len(members) <= MAX_MEMBERS:
+        raise InvalidValueError(
+            f"invalid value for 'members': {len(members)} files (allowed: 1 to {MAX_MEMBERS})",
+            field="members",
+            value=str(len(members)),
+            allowed=f"1..{MAX_MEMBERS} files",
+        )
+    nets = [NumpyCnn.load(m) for m in members]
+    first = nets[0]
+    for i, net in enumerate(nets):
+        for key in ("input_length", "fs"):
+            if net.metadata.get(key) != first.metadata.get(key):
+                raise InvalidValueError(
+                    f"invalid value for 'members[{i}]': {net.path!r} has {key} {net.metadata.get(key)} "
+                    f"(allowed: the first member's, {first.metadata.get(key)})",
+                    field=f"members[{i}]",
+                    value=str(net.metadata.get(key)),
+                    allowed=str(first.metadata.get(key)),
+                )
+    tensors = {f"members.{m}.{k}": t for m, net in enumerate(nets) for k, t in net.tensors.items()}
+    meta = {f"members.{m}.{k}": v for m, net in enumerate(nets) for k, v in net.metadata.items()}
+    digest = ensemble_checksum([net.metadata["checksum"] for net in nets])
+    meta |= {
+        "format": ENSEMBLE_FORMAT,
+        "members": str(len(nets)),
+        "input_length": str(first.input_length),
+        "fs": first.metadata.get("fs", "200"),
+        "lvadcore_version": __version__,
+        "train_info": json.dumps(train_info or {}),
+        "checksum": digest,
+    }
+    write_safetensors(tensors, meta, path)
+    return digest
+
+
+def write_safetensors(
+    tensors: dict[str, NDArray[np.float32]], metadata: dict[str, str], path: str | Path
+) -> None:
+    """Write float32 `tensors` and string `metadata` as a safetensors file, with numpy alone: the
+    header (JSON, padded with spaces to a multiple of 8 bytes) lists the tensors in name order, their
+    little-endian data follow in that order. Written beside the target and renamed into place, so a
+    failed write never leaves a partial file where a good model was."""
+    header: dict[str, Any] = {"__metadata__": dict(metadata)}
+    blobs = []
+    offset = 0
+    for name in sorted(tensors):
+        t = np.ascontiguousarray(tensors[name], dtype="<f4")
+        header[name] = {"dtype": "F32", "shape": list(t.shape), "data_offsets": [offset, offset + t.nbytes]}
+        blobs.append(t.tobytes())
+        offset += t.nbytes
+    raw = json.dumps(header, separators=(",", ":")).encode()
+    raw += b" " * (-len(raw) % 8)
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
-    # Written beside the target and renamed into place: a failed write never leaves a partial file
-    # where a good model was.
     tmp = target.with_name(f".{target.name}.tmp-{os.getpid()}")
     try:
-        save_file(tensors, str(tmp), metadata=meta)
+        with open(tmp, "wb") as f:
+            f.write(struct.pack("<Q", len(raw)))
+            f.write(raw)
+            for b in blobs:
+                f.write(b)
         os.replace(tmp, target)
     finally:
         tmp.unlink(missing_ok=True)
-    return digest
 
 
 # ---------------------------------------------------------------- load + numpy forward
@@ -245,7 +325,17 @@ class NumpyCnn:
 
     @staticmethod
     def load(path: str | Path = DEFAULT_MODEL) -> NumpyCnn:
+        """A one-network file (an ensemble file: `load_numpy`)."""
         tensors, meta = read_safetensors(path)
+        if meta.get("format") == ENSEMBLE_FORMAT:
+            raise _bad(path, "it is an ensemble file (load it with lvadcore.export.load_numpy)")
+        return NumpyCnn.from_parts(path, tensors, meta)
+
+    @staticmethod
+    def from_parts(
+        path: str | Path, tensors: dict[str, NDArray[np.float32]], meta: dict[str, str]
+    ) -> NumpyCnn:
+        """Check one network's tensors and metadata as read from `path` (named in errors)."""
         if meta.get("format") != FORMAT:
             raise _bad(path, f"format is {meta.get('format')!r}")
         for key in ("architecture", "input_length", *_NORM_KEYS, "checksum"):
@@ -412,9 +502,67 @@ def _check_shapes(path: str | Path, arch: list[dict[str, Any]], tensors: dict[st
         raise _bad(path, f"tensors {sorted(extra)} are not used by the architecture")
 
 
+@dataclass(frozen=True)
+class NumpyEnsemble:
+    """A loaded, checked ensemble file; `predict` is the mean of its members' numpy forward passes."""
+
+    path: str
+    members: list[NumpyCnn]
+    metadata: dict[str, str]
+    input_length: int
+
+    @staticmethod
+    def load(path: str | Path) -> NumpyEnsemble:
+        tensors, meta = read_safetensors(path)
+        if meta.get("format") != ENSEMBLE_FORMAT:
+            raise _bad(path, f"format is {meta.get('format')!r}, not {ENSEMBLE_FORMAT!r}")
+        try:
+            k, length = int(meta["members"]), int(meta["input_length"])
+        except (KeyError, ValueError) as e:
+            raise _bad(
+                path, f"metadata 'members' or 'input_length' is missing or not an integer ({e})"
+            ) from None
+        if not 1 <= k <= MAX_MEMBERS:
+            raise _bad(path, f"metadata 'members' is {k} (allowed: 1 <= members <= {MAX_MEMBERS})")
+        nets = []
+        for m in range(k):
+            pre = f"members.{m}."
+            sub_t = {n.removeprefix(pre): t for n, t in tensors.items() if n.startswith(pre)}
+            sub_m = {n.removeprefix(pre): v for n, v in meta.items() if n.startswith(pre)}
+            try:
+                net = NumpyCnn.from_parts(path, sub_t, sub_m)
+            except FormatError as e:
+                raise _bad(path, f"member {m}: {e}") from None
+            if net.input_length != length:
+                raise _bad(path, f"member {m} takes {net.input_length} samples, the ensemble {length}")
+            nets.append(net)
+        digest = ensemble_checksum([net.metadata["checksum"] for net in nets])
+        if digest != meta.get("checksum"):
+            raise _bad(path, f"checksum {digest} does not match the stored {meta.get('checksum')}")
+        return NumpyEnsemble(str(path), nets, meta, length)
+
+    @property
+    def train_info(self) -> dict[str, Any]:
+        info: dict[str, Any] = json.loads(self.metadata.get("train_info", "{}"))
+        return info
+
+    def predict(self, windows: NDArray[np.floating[Any]], batch: int = 2048) -> NDArray[np.float64]:
+        """Preload (mmHg) of each window: the mean of the members' estimates."""
+        out: NDArray[np.float64] = np.mean([net.predict(windows, batch) for net in self.members], axis=0)
+        return out
+
+
+def load_numpy(path: str | Path = DEFAULT_MODEL) -> NumpyCnn | NumpyEnsemble:
+    """The numpy engine of a one-network or an ensemble file, checked."""
+    _, meta = read_safetensors(path)
+    if meta.get("format") == ENSEMBLE_FORMAT:
+        return NumpyEnsemble.load(path)
+    return NumpyCnn.load(path)
+
+
 def numpy_forward(path: str | Path, windows: NDArray[np.floating[Any]]) -> NDArray[np.float64]:
     """Preload (mmHg) of each window by the numpy reference forward pass of the file at `path`."""
-    return NumpyCnn.load(path).predict(windows)
+    return load_numpy(path).predict(windows)
 
 
 def load_rust(path: str | Path = DEFAULT_MODEL) -> Any:
@@ -423,7 +571,7 @@ def load_rust(path: str | Path = DEFAULT_MODEL) -> Any:
 
     # The numpy checks first: they bound every layer and activation size against the file, which the
     # Rust loader does only after allocating from the header's numbers (a crafted file could abort).
-    NumpyCnn.load(path)
+    load_numpy(path)
     try:
         return _core.CnnModel(str(path))
     except LvadError as e:
@@ -443,18 +591,25 @@ def load_estimator(path: str | Path = DEFAULT_MODEL) -> Any:
 
     if getattr(_core, "CnnModel", None) is not None:
         return load_rust(path)
-    return NumpyCnn.load(path)
+    return load_numpy(path)
 
 
 __all__ = [
     "DEFAULT_MODEL",
+    "ENSEMBLE_FORMAT",
     "FORMAT",
+    "MAX_MEMBERS",
     "NumpyCnn",
+    "NumpyEnsemble",
     "checksum",
+    "ensemble_checksum",
     "fold",
     "load_estimator",
+    "load_numpy",
     "load_rust",
     "numpy_forward",
     "read_safetensors",
     "save",
+    "save_ensemble",
+    "write_safetensors",
 ]

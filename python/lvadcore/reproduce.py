@@ -50,7 +50,7 @@ _TRAIN_PROTOCOL = ("protocol.t_pump_on", "protocol.t_scenario", "protocol.t_end"
 DEPENDS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "train_data": (("study.preset", "study.spread", "train_cohort", "scenarios", *_TRAIN_PROTOCOL), ()),
     "cv": (("windows", "network", "training", "cv", "protocol.t_pump_on"), ("train_data",)),
-    "model": (("windows", "network", "training", "protocol.t_pump_on"), ("train_data",)),
+    "model": (("windows", "network", "training", "protocol.t_pump_on", "model"), ("train_data",)),
     "evaluate": (
         ("study.preset", "study.spread", "test_cohort", "scenarios", "protocol", "controller"),
         ("model",),
@@ -148,8 +148,17 @@ def _pick(cfg: Config, key: str) -> Any:
     return cfg[section][name] if name else cfg[section]
 
 
-def fingerprint(cfg: Config, stage: str, upstream: Mapping[str, str]) -> str:
+def depends(cfg: Config, stage: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The configuration keys and upstream stages of `stage`: `DEPENDS`, where the fold ensemble
+    (`[model] estimator = "folds"`) adds the CV's keys and stage to the model's."""
     keys, ups = DEPENDS[stage]
+    if stage == "model" and cfg["model"]["estimator"] == "folds":
+        return (*keys, *DEPENDS["cv"][0]), (*ups, "cv")
+    return keys, ups
+
+
+def fingerprint(cfg: Config, stage: str, upstream: Mapping[str, str]) -> str:
+    keys, ups = depends(cfg, stage)
     doc = {
         "stage": stage,
         "format": STAGE_FORMAT,
@@ -419,23 +428,44 @@ def _cv(cfg: Config, root: Path, sdir: Path, progress: bool) -> dict[str, Any]:
 def _model(cfg: Config, root: Path, sdir: Path, progress: bool) -> dict[str, Any]:
     from lvadcore import export
     from lvadcore.metrics import agreement
-    from lvadcore.train import fit, predict
 
     windows = _windows(cfg, root)
-    res = fit(windows.x, windows.y, network(cfg), train_config(cfg), progress=progress, desc="final model")
-    fit_metrics = agreement(predict(res.model, windows.x), windows.y)
-    info = {
+    info: dict[str, Any] = {
         "data": str((root / "train_data" / "data").resolve()),
         "windows": len(windows),
         "train": asdict(train_config(cfg)),
         "model": network(cfg).to_dict(),
-        "final_fit": fit_metrics,
-        "final_seconds": res.seconds,
+        "estimator": cfg["model"]["estimator"],
         "source": "lvadcore reproduce",
     }
-    digest = export.save(res.model, sdir / "model.safetensors", train_info=info)
-    shutil.copyfile(sdir / "model.safetensors", root / "model.safetensors")
-    return {"sha256": digest, "training_rmse": fit_metrics["rmse"], "fit_seconds": res.seconds}
+    path = sdir / "model.safetensors"
+    if cfg["model"]["estimator"] == "folds":
+        from lvadcore.train import fold_model_paths
+
+        # The CV stage left one model per fold; the ensemble averages their estimates.
+        info["cv"] = dict(cfg["cv"])
+        digest = export.save_ensemble(
+            fold_model_paths(root / "cv" / "folds", cfg["cv"]["folds"]), path, train_info=info
+        )
+        seconds = 0.0
+    else:
+        from lvadcore.train import fit
+
+        res = fit(
+            windows.x, windows.y, network(cfg), train_config(cfg), progress=progress, desc="final model"
+        )
+        info["final_seconds"] = seconds = res.seconds
+        digest = export.save(res.model, path, train_info=info)
+    # In-sample: every training window (for the fold ensemble, each was in all but one member's
+    # training folds).
+    fit_metrics = agreement(export.load_rust(path).predict(windows.x), windows.y)
+    shutil.copyfile(path, root / "model.safetensors")
+    return {
+        "sha256": digest,
+        "estimator": cfg["model"]["estimator"],
+        "training_rmse": fit_metrics["rmse"],
+        "fit_seconds": seconds,
+    }
 
 
 def _evaluate(cfg: Config, root: Path, sdir: Path, progress: bool) -> dict[str, Any]:

@@ -11,6 +11,8 @@ Sections and keys (the defaults are `--quick`'s; `--full` uses the paper's sizes
     [network]       fc, slope, dropout, batch_norm (`lvadcore.model.CnnConfig`; the convolutions are Fig. 3's)
     [training]      iterations, batch_size, lr, lr_schedule, seed, bn_recalibrate, precision
     [cv]            mode ("random": the paper's split of runs; "patient": split of patients), folds
+    [model]         estimator ("folds": the mean of the CV fold models; "final": one CNN trained on every
+                    window, the paper's)
     [controller]    law, update, u_scale and [controller.settings] (`lvadcore.control.ControllerConfig`)
 
 An unknown section or key raises `UnknownNameError`, a bad value `InvalidValueError`, a file that is
@@ -231,6 +233,13 @@ SCHEMA: dict[str, dict[str, Key]] = {
         ),
         "folds": Key(integer(2), "number of folds (all are run)"),
     },
+    "model": {
+        "estimator": Key(
+            choice("folds", "final"),
+            "CNN of the closed loop: 'folds' = the mean of the CV fold models (an ensemble file, no more "
+            "training), 'final' = one CNN trained on every window (the paper's)",
+        ),
+    },
     "controller": {
         "law": Key(choice("ffdl", "cfdl", "pi"), "control law of the measured and estimated runs"),
         "update": Key(choice("sample", "beat"), "controller rate: every 5 ms sample or once per beat"),
@@ -289,6 +298,9 @@ FULL: dict[str, dict[str, Any]] = {
         "precision": "bf16",
     },
     "cv": {"mode": "random", "folds": 10},
+    # The paper trains one more CNN on every window; the mean of the ten fold models needs no more
+    # training and is the estimator of the closed loop by default [ASSUMED, docs/model.md].
+    "model": {"estimator": "folds"},
     "controller": {
         "law": "ffdl",
         "update": "sample",

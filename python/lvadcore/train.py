@@ -34,7 +34,7 @@ import torch
 from numpy.typing import NDArray
 
 from lvadcore._spec import check_choice
-from lvadcore.errors import InvalidValueError
+from lvadcore.errors import FormatError, InvalidValueError, LvadError
 from lvadcore.metrics import agreement, table
 from lvadcore.model import CnnConfig, PreloadCnn
 from lvadcore.windows import Windows
@@ -400,10 +400,13 @@ def cross_validate(
 ) -> CvResult:
     """k-fold cross-validation; `max_folds` stops after that many folds (for quick looks).
 
-    With `resume_dir`, each finished fold's out-of-fold predictions are saved there
-    (`fold_<i>.npz`, written atomically) under a key of the settings, the data and the split; a
-    rerun with the same key loads those folds instead of training them again, so an interrupted run
-    resumes at the first unfinished fold. A fold saved under another key is trained again.
+    With `resume_dir`, each finished fold's out-of-fold predictions (`fold_<i>.npz`) and its
+    exported model (`fold_<i>.safetensors`, the format `lvadcore.export.save` writes, with the key in
+    its train_info) are saved there, each written atomically, under a key of the settings, the data
+    and the split; a rerun with the same key loads those folds instead of training them again, so an
+    interrupted run resumes at the first unfinished fold. A fold saved under another key, or whose
+    model file is missing or carries another key, is trained again. `fold_model_paths(resume_dir,
+    folds)` lists the model files, e.g. for `lvadcore.export.save_ensemble`.
 
     With `workers` > 1, that many processes train folds at once, each with `config.threads` torch
     threads (see `fold_workers`). Each fold's weights depend on its own seed, data and thread count
@@ -449,14 +452,15 @@ def cross_validate(
             pending.append(i)
     try:
         if workers > 1 and len(pending) > 1:
-            _train_folds_parallel(windows, todo, pending, model_config, cfg, workers, finish)
+            _train_folds_parallel(windows, todo, pending, model_config, cfg, workers, finish, rdir, key)
         else:
             for i in pending:
                 tr, va = todo[i]
                 res = fit(
                     windows.x[tr], windows.y[tr], model_config, cfg, progress=progress, desc=f"fold {i + 1}"
                 )
-                finish(i, predict(res.model, windows.x[va], engine="rust"), res.seconds, trained=True)
+                est = _predict_fold(res.model, windows.x[va], _fold_model(rdir, i, key, len(todo)))
+                finish(i, est, res.seconds, trained=True)
     finally:
         if outer is not None:
             outer.close()
@@ -509,6 +513,8 @@ def _train_folds_parallel(
     cfg: TrainConfig,
     workers: int,
     finish: Callable[[int, NDArray[np.float64], float, bool], None],
+    rdir: Path | None = None,
+    key: str = "",
 ) -> None:
     """Train the `pending` folds in `workers` spawned processes; the windows reach them as one
     memory-mapped .npy file (no copy per task). A fold that fails stops the run after the folds
@@ -524,7 +530,14 @@ def _train_folds_parallel(
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
             futures: dict[Future[tuple[NDArray[np.float64], float]], int] = {
                 pool.submit(
-                    _fold_task, str(xpath), np.asarray(windows.y), todo[i][0], todo[i][1], model_config, cfg
+                    _fold_task,
+                    str(xpath),
+                    np.asarray(windows.y),
+                    todo[i][0],
+                    todo[i][1],
+                    model_config,
+                    cfg,
+                    _fold_model(rdir, i, key, len(todo)),
                 ): i
                 for i in pending
             }
@@ -553,11 +566,50 @@ def _fold_task(
     va: NDArray[np.int64],
     model_config: CnnConfig | None,
     cfg: TrainConfig,
+    save: tuple[Path, dict[str, Any]] | None = None,
 ) -> tuple[NDArray[np.float64], float]:
     """One fold in a worker process: fit on `tr`, predict `va` (the same as the serial loop)."""
     x = np.load(xpath, mmap_mode="r")
     res = fit(np.asarray(x[tr]), y[tr], model_config, cfg)
-    return predict(res.model, np.asarray(x[va]), engine="rust"), res.seconds
+    return _predict_fold(res.model, np.asarray(x[va]), save), res.seconds
+
+
+def _fold_model(rdir: Path | None, i: int, key: str, folds: int) -> tuple[Path, dict[str, Any]] | None:
+    """Where fold i's model is exported and the train_info it carries (None: not kept)."""
+    if rdir is None:
+        return None
+    return rdir / f"fold_{i + 1}.safetensors", {"cv_key": key, "fold": i + 1, "folds": folds}
+
+
+def _predict_fold(
+    model: PreloadCnn, x: NDArray[np.float32], save: tuple[Path, dict[str, Any]] | None
+) -> NDArray[np.float64]:
+    """The validation windows' estimates by the Rust engine, exporting the model to `save` first
+    when given (the estimates then come from that file, as `predict(engine="rust")` would give)."""
+    if save is None:
+        return predict(model, x, engine="rust")
+    from lvadcore import export
+
+    model.eval()
+    export.save(model, save[0], train_info=save[1])
+    cnn = export.load_rust(save[0])
+    return np.asarray(cnn.predict(np.ascontiguousarray(x, dtype=np.float32)), dtype=np.float64)
+
+
+def fold_model_paths(resume_dir: str | Path, folds: int) -> list[Path]:
+    """The model files a `cross_validate(..., resume_dir=...)` of `folds` folds left, in fold order;
+    a `FormatError` names the first fold whose file is missing."""
+    paths = [Path(resume_dir) / f"fold_{i + 1}.safetensors" for i in range(folds)]
+    for p in paths:
+        if not p.is_file():
+            raise FormatError(
+                f"invalid value for 'folds': {p} is missing (allowed: a directory where "
+                f"cross_validate saved all {folds} fold models)",
+                field="folds",
+                value=str(p),
+                allowed=f"{folds} fold models",
+            )
+    return paths
 
 
 def _cv_key(windows: Windows, mode: str, folds: int, model_config: CnnConfig | None, cfg: TrainConfig) -> str:
@@ -594,13 +646,20 @@ def _save_fold(
 def _load_fold(
     rdir: Path, i: int, key: str, va: NDArray[np.int64]
 ) -> tuple[NDArray[np.float64], float] | None:
-    """A saved fold's predictions and training time, or None when absent, unreadable or stale."""
+    """A saved fold's predictions and training time, or None when absent, unreadable or stale (its
+    model file included)."""
+    from lvadcore import export
+
     try:
         with np.load(_fold_path(rdir, i), allow_pickle=False) as z:
             if str(z["key"]) != key or not np.array_equal(z["va"], va):
                 return None
-            return np.asarray(z["est"], dtype=np.float64), float(z["seconds"])
-    except (OSError, ValueError, KeyError):
+            saved = np.asarray(z["est"], dtype=np.float64), float(z["seconds"])
+        _, meta = export.read_safetensors(rdir / f"fold_{i + 1}.safetensors")
+        if json.loads(meta.get("train_info", "{}")).get("cv_key") != key:
+            return None
+        return saved
+    except (OSError, ValueError, KeyError, LvadError):
         return None
 
 
@@ -621,6 +680,7 @@ __all__ = [
     "TrainConfig",
     "cross_validate",
     "fit",
+    "fold_model_paths",
     "fold_workers",
     "make_folds",
     "predict",

@@ -60,9 +60,25 @@ pub enum Layer {
     },
 }
 
-/// A loaded estimator.
+/// Format tag of a file holding one network.
+pub const FORMAT: &str = "lvadcore-cnn-1";
+/// Format tag of a file holding an ensemble: several networks whose estimates are averaged.
+pub const ENSEMBLE_FORMAT: &str = "lvadcore-cnn-ensemble-1";
+/// Most members an ensemble file may hold.
+pub const MAX_MEMBERS: usize = 64;
+
+/// A loaded estimator: one network (`lvadcore-cnn-1`) or the mean of an ensemble's members
+/// (`lvadcore-cnn-ensemble-1`, see [`Cnn::from_bytes`]).
 #[derive(Debug, Clone)]
 pub struct Cnn {
+    nets: Vec<Net>,
+    input_len: usize,
+    metadata: HashMap<String, String>,
+}
+
+/// One network of an estimator.
+#[derive(Debug, Clone)]
+struct Net {
     layers: Vec<Layer>,
     input_len: usize,
     in_mean: f64,
@@ -71,7 +87,6 @@ pub struct Cnn {
     out_std: f64,
     max_buf: usize,
     max_scratch: usize,
-    metadata: HashMap<String, String>,
     /// The layers as executed: packed weights, fused activations.
     plan: Vec<Op>,
     /// The instruction set the kernels use, picked once at load.
@@ -206,6 +221,49 @@ fn floats(name: &str, bytes: &[u8]) -> Result<Vec<f32>> {
     Ok(v)
 }
 
+/// Sub-metadata of ensemble member `m`: the keys `members.{m}.KEY`, as `KEY`.
+fn member_meta(meta: &HashMap<String, String>, m: usize) -> HashMap<String, String> {
+    let prefix = format!("members.{m}.");
+    meta.iter()
+        .filter_map(|(k, v)| k.strip_prefix(&prefix).map(|k| (k.to_owned(), v.clone())))
+        .collect()
+}
+
+/// An error of ensemble member `m`, its field named in the file's terms (`members.{m}.FIELD`).
+fn in_member(m: usize, e: Error) -> Error {
+    let name = |field: String| {
+        if field.starts_with("members.") {
+            field
+        } else {
+            format!("members.{m}.{field}")
+        }
+    };
+    match e {
+        Error::Format { field, message } => Error::Format {
+            field: name(field),
+            message,
+        },
+        Error::InvalidValue {
+            field,
+            value,
+            allowed,
+        } => Error::InvalidValue {
+            field: name(field),
+            value,
+            allowed,
+        },
+        other => other,
+    }
+}
+
+fn hex(digest: &[u8]) -> String {
+    digest.iter().fold(String::new(), |mut s, b| {
+        use std::fmt::Write;
+        let _ = write!(s, "{b:02x}");
+        s
+    })
+}
+
 impl Cnn {
     /// Load and check a model file.
     pub fn load(path: &std::path::Path) -> Result<Self> {
@@ -215,6 +273,13 @@ impl Cnn {
     }
 
     /// Parse and check a safetensors buffer.
+    ///
+    /// An ensemble file (`format` = `lvadcore-cnn-ensemble-1`) holds `members` networks, 1 to
+    /// [`MAX_MEMBERS`]: member m's tensors are `members.{m}.layers.{i}.weight|bias` and its metadata
+    /// the keys of a one-network file under `members.{m}.` (architecture, normalisation, checksum),
+    /// each checked as that file's would be. The file's own `input_length` must be every member's, and
+    /// its `checksum` is the SHA-256 hex of the members' checksums (their hex strings, in member
+    /// order, concatenated). The estimate is the mean of the members' estimates.
     pub fn from_bytes(bytes: &[u8]) -> Result<Self> {
         if bytes.len() < 8 {
             return Err(fmt_err(
@@ -245,20 +310,125 @@ impl Cnn {
                 .collect(),
             _ => return Err(fmt_err("__metadata__", "missing: not an lvadcore model")),
         };
-        match meta.get("format").map(String::as_str) {
-            Some("lvadcore-cnn-1") => {}
-            other => {
-                return Err(fmt_err(
-                    "format",
-                    format!("{other:?}, expected \"lvadcore-cnn-1\""),
-                ))
-            }
-        }
         let tensors = Tensors {
             header,
             data: &bytes[8 + n as usize..],
         };
-        let input_len = meta_f64(&meta, "input_length")? as usize;
+        let nets = match meta.get("format").map(String::as_str) {
+            Some(FORMAT) => vec![Net::build(&meta, &tensors, "")?],
+            Some(ENSEMBLE_FORMAT) => Self::load_members(&meta, &tensors)?,
+            other => {
+                return Err(fmt_err(
+                    "format",
+                    format!("{other:?}, expected \"{FORMAT}\" or \"{ENSEMBLE_FORMAT}\""),
+                ))
+            }
+        };
+        Ok(Cnn {
+            input_len: nets[0].input_len,
+            nets,
+            metadata: meta,
+        })
+    }
+
+    /// The checked members of an ensemble file.
+    fn load_members(meta: &HashMap<String, String>, tensors: &Tensors) -> Result<Vec<Net>> {
+        let k = meta_f64(meta, "members")?;
+        #[allow(clippy::cast_precision_loss)]
+        if !(k.fract() == 0.0 && (1.0..=MAX_MEMBERS as f64).contains(&k)) {
+            return Err(Error::invalid(
+                "members",
+                k,
+                format!("an integer 1 <= members <= {MAX_MEMBERS}"),
+            ));
+        }
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        let input_len = meta_f64(meta, "input_length")?.max(0.0) as usize;
+        let mut hasher = Sha256::new();
+        let mut nets = Vec::new();
+        for m in 0..k as usize {
+            let sub = member_meta(meta, m);
+            let net =
+                Net::build(&sub, tensors, &format!("members.{m}.")).map_err(|e| in_member(m, e))?;
+            if net.input_len != input_len {
+                return Err(fmt_err(
+                    &format!("members.{m}.input_length"),
+                    format!(
+                        "{} samples, but the ensemble's input_length is {input_len}",
+                        net.input_len
+                    ),
+                ));
+            }
+            hasher.update(sub.get("checksum").map_or("", String::as_str).as_bytes());
+            nets.push(net);
+        }
+        let digest = hex(&hasher.finalize());
+        match meta.get("checksum") {
+            Some(c) if c.eq_ignore_ascii_case(&digest) => Ok(nets),
+            Some(c) => Err(fmt_err(
+                "checksum",
+                format!("file says {c}, the members' checksums hash to {digest}"),
+            )),
+            None => Err(fmt_err("checksum", "missing")),
+        }
+    }
+
+    /// Members whose estimates are averaged (1 for a one-network file).
+    #[must_use]
+    pub fn members(&self) -> usize {
+        self.nets.len()
+    }
+
+    #[must_use]
+    pub fn input_len(&self) -> usize {
+        self.input_len
+    }
+
+    #[must_use]
+    pub fn metadata(&self) -> &HashMap<String, String> {
+        &self.metadata
+    }
+
+    /// The layers of the first (for a one-network file, the only) member.
+    #[must_use]
+    pub fn layers(&self) -> &[Layer] {
+        &self.nets[0].layers
+    }
+
+    /// Scratch buffers sized for every member.
+    #[must_use]
+    pub fn workspace(&self) -> Workspace {
+        let buf = self.nets.iter().map(|n| n.max_buf).max().unwrap_or(0);
+        let scratch = self.nets.iter().map(|n| n.max_scratch).max().unwrap_or(0);
+        Workspace {
+            a: vec![0.0; buf],
+            b: vec![0.0; buf],
+            c: vec![0.0; scratch],
+        }
+    }
+
+    /// Estimate preload (mmHg) from one window of pump flow (L/min): the mean of the members'.
+    pub fn predict(&self, window: &[f64], ws: &mut Workspace) -> Result<f64> {
+        if window.len() != self.input_len {
+            return Err(Error::Shape {
+                field: "window".into(),
+                expected: format!("{} samples", self.input_len),
+                got: window.len(),
+            });
+        }
+        if let [net] = self.nets.as_slice() {
+            return Ok(net.predict(window, ws));
+        }
+        let sum: f64 = self.nets.iter().map(|n| n.predict(window, ws)).sum();
+        #[allow(clippy::cast_precision_loss)]
+        Ok(sum / self.nets.len() as f64)
+    }
+}
+
+impl Net {
+    /// Build and check one network from its metadata and the tensors named `{prefix}layers.*`.
+    fn build(meta: &HashMap<String, String>, tensors: &Tensors, prefix: &str) -> Result<Net> {
+        let input_len = meta_f64(meta, "input_length")? as usize;
         if !(16..=100_000).contains(&input_len) {
             return Err(Error::invalid(
                 "input_length",
@@ -266,13 +436,10 @@ impl Cnn {
                 "16 <= length <= 100000",
             ));
         }
-        let (in_mean, in_std) = (
-            meta_f64(&meta, "input_mean")?,
-            meta_f64(&meta, "input_std")?,
-        );
+        let (in_mean, in_std) = (meta_f64(meta, "input_mean")?, meta_f64(meta, "input_std")?);
         let (out_mean, out_std) = (
-            meta_f64(&meta, "output_mean")?,
-            meta_f64(&meta, "output_std")?,
+            meta_f64(meta, "output_mean")?,
+            meta_f64(meta, "output_std")?,
         );
         if in_std <= 0.0 || out_std <= 0.0 {
             return Err(fmt_err("input_std/output_std", "must be > 0"));
@@ -335,7 +502,10 @@ impl Cnn {
                         .collect();
                     len = out_len;
                     ch = cout;
-                    let (wn, bn) = (format!("layers.{wi}.weight"), format!("layers.{wi}.bias"));
+                    let (wn, bn) = (
+                        format!("{prefix}layers.{wi}.weight"),
+                        format!("{prefix}layers.{wi}.bias"),
+                    );
                     let (wb, bb) = (
                         tensors.get(&wn, &[cout, cin, k])?,
                         tensors.get(&bn, &[cout])?,
@@ -400,7 +570,10 @@ impl Cnn {
                         ));
                     }
                     len = nout;
-                    let (wn, bn) = (format!("layers.{wi}.weight"), format!("layers.{wi}.bias"));
+                    let (wn, bn) = (
+                        format!("{prefix}layers.{wi}.weight"),
+                        format!("{prefix}layers.{wi}.bias"),
+                    );
                     let (wb, bb) = (tensors.get(&wn, &[nout, nin])?, tensors.get(&bn, &[nout])?);
                     hasher.update(wb);
                     hasher.update(bb);
@@ -428,11 +601,7 @@ impl Cnn {
                 format!("must end in one output, ends in {ch} x {len}"),
             ));
         }
-        let digest = hasher.finalize().iter().fold(String::new(), |mut s, b| {
-            use std::fmt::Write;
-            let _ = write!(s, "{b:02x}");
-            s
-        });
+        let digest = hex(&hasher.finalize());
         match meta.get("checksum") {
             Some(c) if c.eq_ignore_ascii_case(&digest) => {}
             Some(c) => {
@@ -444,7 +613,7 @@ impl Cnn {
             None => return Err(fmt_err("checksum", "missing")),
         }
         let (plan, plan_scratch) = build_plan(&layers, input_len);
-        Ok(Cnn {
+        Ok(Net {
             plan,
             simd: Simd::detect(),
             max_scratch: max_scratch.max(plan_scratch),
@@ -455,46 +624,16 @@ impl Cnn {
             out_mean,
             out_std,
             max_buf,
-            metadata: meta,
         })
     }
 
-    #[must_use]
-    pub fn input_len(&self) -> usize {
-        self.input_len
-    }
-
-    #[must_use]
-    pub fn metadata(&self) -> &HashMap<String, String> {
-        &self.metadata
-    }
-
-    #[must_use]
-    pub fn layers(&self) -> &[Layer] {
-        &self.layers
-    }
-
-    /// Scratch buffers sized for this model.
-    #[must_use]
-    pub fn workspace(&self) -> Workspace {
-        Workspace {
-            a: vec![0.0; self.max_buf],
-            b: vec![0.0; self.max_buf],
-            c: vec![0.0; self.max_scratch],
-        }
-    }
-
-    /// Estimate preload (mmHg) from one window of pump flow (L/min).
-    pub fn predict(&self, window: &[f64], ws: &mut Workspace) -> Result<f64> {
-        if window.len() != self.input_len {
-            return Err(Error::Shape {
-                field: "window".into(),
-                expected: format!("{} samples", self.input_len),
-                got: window.len(),
-            });
-        }
+    /// This network's estimate (mmHg) of a window of `input_len` samples; grows `ws` if it is
+    /// too small for this network (once: a workspace from `Cnn::workspace` fits every member).
+    fn predict(&self, window: &[f64], ws: &mut Workspace) -> f64 {
         if ws.a.len() < self.max_buf || ws.b.len() < self.max_buf || ws.c.len() < self.max_scratch {
-            *ws = self.workspace();
+            ws.a.resize(ws.a.len().max(self.max_buf), 0.0);
+            ws.b.resize(ws.b.len().max(self.max_buf), 0.0);
+            ws.c.resize(ws.c.len().max(self.max_scratch), 0.0);
         }
         let inv = 1.0 / self.in_std;
         for (d, &x) in ws.a.iter_mut().zip(window) {
@@ -507,7 +646,7 @@ impl Cnn {
             // SAFETY: the portable vector type needs no instruction-set extension.
             Simd::Portable => unsafe { run_plan::<Portable>(&self.plan, ws) },
         };
-        Ok(f64::from(y) * self.out_std + self.out_mean)
+        f64::from(y) * self.out_std + self.out_mean
     }
 }
 
@@ -1408,7 +1547,7 @@ mod tests {
         );
         let fast = Cnn::load(std::path::Path::new(path)).unwrap();
         let mut portable = fast.clone();
-        portable.simd = Simd::Portable;
+        portable.nets[0].simd = Simd::Portable;
         let (mut wf, mut wp) = (fast.workspace(), portable.workspace());
         let mut worst: f64 = 0.0;
         for w in 0..30 {
@@ -1424,7 +1563,7 @@ mod tests {
         assert!(
             worst <= 1e-4,
             "max |{:?} - portable| = {worst} mmHg",
-            fast.simd
+            fast.nets[0].simd
         );
     }
 }

@@ -782,7 +782,7 @@ struct CnnModel {
 
 #[pymethods]
 impl CnnModel {
-    /// Load and check a `lvadcore-cnn-1` safetensors file.
+    /// Load and check a `lvadcore-cnn-1` (one network) or `lvadcore-cnn-ensemble-1` safetensors file.
     #[new]
     fn new(py: Python<'_>, path: std::path::PathBuf) -> PyResult<Self> {
         let inner = guard(py, move || crate::cnn::Cnn::load(&path))?;
@@ -800,6 +800,12 @@ impl CnnModel {
     #[getter]
     fn input_length(&self) -> usize {
         self.inner.input_len()
+    }
+
+    /// Networks whose estimates are averaged (1 unless the file is an ensemble).
+    #[getter]
+    fn members(&self) -> usize {
+        self.inner.members()
     }
 
     /// The file's metadata (strings).

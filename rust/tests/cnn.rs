@@ -338,3 +338,148 @@ fn malformed_files_are_refused() {
         "layers.1.bias",
     );
 }
+
+/// An ensemble file of the given one-network files: tensors and metadata of member m under
+/// `members.{m}.`, the data blocks concatenated.
+fn ensemble_bytes(
+    singles: &[Vec<u8>],
+    tamper: impl Fn(&mut serde_json::Map<String, serde_json::Value>),
+) -> Vec<u8> {
+    let mut header = serde_json::Map::new();
+    let mut meta = serde_json::Map::new();
+    let mut data = Vec::new();
+    let mut hasher = Sha256::new();
+    for (m, bytes) in singles.iter().enumerate() {
+        let n = usize::try_from(u64::from_le_bytes(bytes[..8].try_into().unwrap())).unwrap();
+        let serde_json::Value::Object(mut h) = serde_json::from_slice(&bytes[8..8 + n]).unwrap()
+        else {
+            panic!("header")
+        };
+        let body = &bytes[8 + n..];
+        if let Some(serde_json::Value::Object(mm)) = h.remove("__metadata__") {
+            for (k, v) in mm {
+                if k == "checksum" {
+                    hasher.update(v.as_str().unwrap().as_bytes());
+                }
+                meta.insert(format!("members.{m}.{k}"), v);
+            }
+        }
+        let base = data.len();
+        data.extend_from_slice(body);
+        for (name, mut info) in h {
+            let off = info["data_offsets"].as_array().unwrap().clone();
+            let (s, e) = (
+                usize::try_from(off[0].as_u64().unwrap()).unwrap(),
+                usize::try_from(off[1].as_u64().unwrap()).unwrap(),
+            );
+            info["data_offsets"] = serde_json::json!([base + s, base + e]);
+            header.insert(format!("members.{m}.{name}"), info);
+        }
+    }
+    let digest = hasher.finalize().iter().fold(String::new(), |mut s, b| {
+        use std::fmt::Write;
+        let _ = write!(s, "{b:02x}");
+        s
+    });
+    meta.insert("format".into(), "lvadcore-cnn-ensemble-1".into());
+    meta.insert("members".into(), singles.len().to_string().into());
+    meta.insert("input_length".into(), "64".into());
+    meta.insert("checksum".into(), digest.into());
+    header.insert("__metadata__".into(), serde_json::Value::Object(meta));
+    tamper(&mut header);
+    let h = serde_json::Value::Object(header).to_string().into_bytes();
+    let mut out = (h.len() as u64).to_le_bytes().to_vec();
+    out.extend(h);
+    out.extend(data);
+    out
+}
+
+#[test]
+fn ensemble_is_the_mean_of_its_members() {
+    let models: Vec<Model> = (0..3).map(|s| make_model(20 + s)).collect();
+    let singles: Vec<Vec<u8>> = models.iter().map(|m| to_bytes(m, |_, _| {})).collect();
+    let ens = Cnn::from_bytes(&ensemble_bytes(&singles, |_| {})).unwrap();
+    assert_eq!(ens.members(), 3);
+    assert_eq!(ens.input_len(), 64);
+    let one = Cnn::from_bytes(&ensemble_bytes(&singles[..1], |_| {})).unwrap();
+    let single = Cnn::from_bytes(&singles[0]).unwrap();
+    assert_eq!(single.members(), 1);
+    let mut ws = ens.workspace();
+    let mut r = Lcg(5);
+    let mut worst: f64 = 0.0;
+    for _ in 0..100 {
+        let x: Vec<f64> = (0..64).map(|_| 3.5 + 3.0 * f64::from(r.next())).collect();
+        let want = models.iter().map(|m| reference_forward(m, &x)).sum::<f64>() / 3.0;
+        worst = worst.max((ens.predict(&x, &mut ws).unwrap() - want).abs());
+        // A one-member ensemble is its member, to the bit.
+        let (a, b) = (
+            one.predict(&x, &mut ws).unwrap(),
+            single.predict(&x, &mut ws).unwrap(),
+        );
+        assert!(a.to_bits() == b.to_bits(), "{a} vs {b}");
+    }
+    assert!(
+        worst < 1e-4,
+        "max |ensemble - mean of references| = {worst}"
+    );
+    assert!(ens.predict(&[0.0; 10], &mut ws).is_err());
+}
+
+#[test]
+fn malformed_ensembles_are_refused() {
+    let singles: Vec<Vec<u8>> = (0..2)
+        .map(|s| to_bytes(&make_model(30 + s), |_, _| {}))
+        .collect();
+    let meta = |key: &'static str, v: serde_json::Value| {
+        move |h: &mut serde_json::Map<String, serde_json::Value>| {
+            h["__metadata__"][key] = v.clone();
+        }
+    };
+    refused(
+        &ensemble_bytes(&singles, meta("members", "0".into())),
+        "members",
+    );
+    refused(
+        &ensemble_bytes(&singles, meta("members", "65".into())),
+        "members",
+    );
+    refused(
+        &ensemble_bytes(&singles, meta("members", "1.5".into())),
+        "members",
+    );
+    refused(
+        &ensemble_bytes(&singles, meta("members", "3".into())),
+        "members.2.",
+    );
+    refused(
+        &ensemble_bytes(&singles, meta("checksum", "00".into())),
+        "checksum",
+    );
+    refused(
+        &ensemble_bytes(&singles, meta("input_length", "65".into())),
+        "members.0.input_length",
+    );
+    refused(
+        &ensemble_bytes(&singles, meta("members.1.input_std", "-1".into())),
+        "members.1.input_std",
+    );
+    refused(
+        &ensemble_bytes(&singles, meta("members.1.checksum", "ab".into())),
+        "members.1.checksum",
+    );
+    refused(
+        &ensemble_bytes(&singles, |h| {
+            h.remove("members.1.layers.2.bias");
+        }),
+        "members.1.layers.2.bias",
+    );
+    refused(
+        &ensemble_bytes(&singles, |h| {
+            h["__metadata__"]
+                .as_object_mut()
+                .unwrap()
+                .remove("members.0.architecture");
+        }),
+        "members.0.architecture",
+    );
+}

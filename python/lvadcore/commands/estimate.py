@@ -39,14 +39,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from lvadcore.export import DEFAULT_MODEL, NumpyCnn, load_estimator, load_rust
+    from lvadcore.export import DEFAULT_MODEL, load_estimator, load_numpy, load_rust
     from lvadcore.metrics import agreement, table
     from lvadcore.windows import WindowSettings, load_cohort
 
     path = Path(args.model) if args.model else DEFAULT_MODEL
     engine: Any
     if args.engine == "numpy":
-        engine = NumpyCnn.load(path)
+        engine = load_numpy(path)
     elif args.engine == "rust":
         engine = load_rust(path)
     else:

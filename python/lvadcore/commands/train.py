@@ -88,6 +88,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="windows start at or after this time (25 s)",
     )
     parser.add_argument("--no-final", action="store_true", help="skip the final model on all data")
+    parser.add_argument(
+        "--ensemble",
+        action="store_true",
+        help="also write ensemble.safetensors, the mean of the CV fold models (kept in DIR/folds, as "
+        "with --resume); lvadcore evaluate and the closed loop take it like a one-network file",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -138,6 +144,14 @@ def run(args: argparse.Namespace) -> int:
     from lvadcore.windows import WindowSettings, load_cohort
 
     # Every argument is checked before anything is written.
+    if args.ensemble and args.cv == "none":
+        raise InvalidValueError(
+            "invalid value for 'ensemble': set, with --cv none (allowed: with --cv random or patient, "
+            "whose fold models it averages)",
+            field="ensemble",
+            value="set",
+            allowed="with --cv random|patient",
+        )
     workers, per_worker = fold_workers(args.workers, args.folds if args.cv != "none" else 1, args.threads)
     cfg = TrainConfig(
         iterations=args.iterations,
@@ -209,8 +223,16 @@ def run(args: argparse.Namespace) -> int:
             progress=not args.no_progress,
             on_fold=on_fold,
             max_folds=args.max_folds,
-            resume_dir=out / "folds" if args.resume else None,
+            resume_dir=out / "folds" if args.resume or args.ensemble else None,
         )
+        if args.ensemble:
+            from lvadcore.train import fold_model_paths
+
+            n = len(res.fold_metrics)
+            digest = export.save_ensemble(
+                fold_model_paths(out / "folds", n), out / "ensemble.safetensors", train_info=info
+            )
+            log.info("ensemble of %d fold models: %s sha256 %s", n, out / "ensemble.safetensors", digest)
         df = table({str(i + 1): m for i, m in enumerate(res.fold_metrics)})
         df.to_csv(out / f"{prefix}_table3.csv", float_format="%.4f")
         summary = res.to_dict()
