@@ -1,7 +1,8 @@
 """Benchmark: wall time and real-time factor of a 120 s closed-loop run (paper protocol, falling
 SVR, nominal patient, tuned speed given) with the CNN in the loop, and with measured feedback and
 constant speed for comparison. Targets: <= 100 ms (issue 5) and <= 50 ms (issue 8) on one core.
-Prints figures only; never asserts on time.
+Prints figures only; never asserts on time. `--model` may be an ensemble file (e.g. the fold
+ensemble of `lvadcore reproduce`), whose members all run at each beat.
 
     python benchmarks/closed_loop.py [--repeats 7] [--model FILE] [--json FILE|-]
 """
@@ -48,7 +49,8 @@ def main() -> None:
         tuned = float(_core.run_job(proto.tune_job(params))["speed"])  # type: ignore[arg-type]
         tune_times.append(time.perf_counter() - t0)
     model = Path(args.model)
-    meta = _core.CnnModel(str(model)).metadata
+    cnn = _core.CnnModel(str(model))
+    meta = cnn.metadata
     cases = [
         ("FFDL-MFAC, CNN feedback, per sample", ControllerConfig(feedback="cnn", model=str(model))),
         (
@@ -85,6 +87,7 @@ def main() -> None:
         "python": platform.python_version(),
         "model": str(model),
         "checksum": meta.get("checksum", "?")[:12],
+        "members": cnn.members,
         "tuned_rpm": tuned,
         "tune_ms": {
             "median": statistics.median(tune_times) * 1e3,
@@ -100,7 +103,7 @@ def main() -> None:
         f"lvadcore {info['lvadcore']}, {info['machine']}, python {info['python']}, one core (run_job in this "
         f"thread), load {info['load']:.1f}"
     )
-    print(f"model {model} (checksum {info['checksum']}); tuned speed {tuned:g} rpm")
+    print(f"model {model} (checksum {info['checksum']}, {cnn.members} network(s)); tuned speed {tuned:g} rpm")
     print(f"speed tuning of one patient (not in the figures below): {info['tune_ms']['median']:.0f} ms")
     print(
         f"{'120 s run':38s}"

@@ -679,7 +679,6 @@ def test_bad_weights(call: Callable[[], object], error: type[LvadError], needles
 def test_failed_model_write_keeps_the_old_file(monkeypatch: pytest.MonkeyPatch) -> None:
     """`export.save` writes beside the target and renames: a write that dies leaves the old model."""
     torch = pytest.importorskip("torch")
-    safetensors_numpy = pytest.importorskip("safetensors.numpy")
     from lvadcore.model import CnnConfig, PreloadCnn
 
     torch.manual_seed(0)
@@ -688,11 +687,11 @@ def test_failed_model_write_keeps_the_old_file(monkeypatch: pytest.MonkeyPatch) 
     export.save(model, target)
     before = target.read_bytes()
 
-    def dies(tensors: Any, filename: str, metadata: Any = None) -> None:
-        Path(filename).write_bytes(b"partial")
+    def dies(src: Any, dst: Any) -> None:
+        Path(src).write_bytes(b"partial")  # the temporary file is cut short, then the disk is full
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(safetensors_numpy, "save_file", dies)
+    monkeypatch.setattr(export.os, "replace", dies)
     with pytest.raises(OSError, match="No space"):
         export.save(model, target)
     assert target.read_bytes() == before

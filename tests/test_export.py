@@ -264,6 +264,11 @@ def test_malformed_ensembles_are_refused(ensemble: tuple[list[Path], Path], tmp_
         "ensemble checksum": (tensors, {**meta, "checksum": "0" * 64}, "checksum"),
         "count": (tensors, {**meta, "members": "4"}, "member 3"),
         "zero members": (tensors, {**meta, "members": "0"}, "members"),
+        "stray tensor": (
+            {**tensors, "members.3.layers.0.bias": tensors["members.0.layers.0.bias"]},
+            meta,
+            "no member",
+        ),
         "member length": (tensors, {**meta, "input_length": "500"}, "500"),
     }
     for name, (t, m, pattern) in cases.items():

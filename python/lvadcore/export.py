@@ -524,6 +524,12 @@ class NumpyEnsemble:
             ) from None
         if not 1 <= k <= MAX_MEMBERS:
             raise _bad(path, f"metadata 'members' is {k} (allowed: 1 <= members <= {MAX_MEMBERS})")
+        owned = {f"members.{m}." for m in range(k)}
+        for name in tensors:
+            if name.split(".", 2)[0] != "members" or f"members.{name.split('.', 2)[1]}." not in owned:
+                raise _bad(
+                    path, f"tensor {name!r} belongs to no member (not used; allowed: members.0-{k - 1})"
+                )
         nets = []
         for m in range(k):
             pre = f"members.{m}."

@@ -429,43 +429,41 @@ def _model(cfg: Config, root: Path, sdir: Path, progress: bool) -> dict[str, Any
     from lvadcore import export
     from lvadcore.metrics import agreement
 
-    windows = _windows(cfg, root)
     info: dict[str, Any] = {
         "data": str((root / "train_data" / "data").resolve()),
-        "windows": len(windows),
         "train": asdict(train_config(cfg)),
         "model": network(cfg).to_dict(),
         "estimator": cfg["model"]["estimator"],
         "source": "lvadcore reproduce",
     }
     path = sdir / "model.safetensors"
+    record: dict[str, Any] = {"estimator": cfg["model"]["estimator"]}
     if cfg["model"]["estimator"] == "folds":
         from lvadcore.train import fold_model_paths
 
-        # The CV stage left one model per fold; the ensemble averages their estimates.
+        # The CV stage left one model per fold; the ensemble averages their estimates. (No in-sample
+        # figure: every window was in all but one member's training folds, and scoring 224k windows
+        # with 10 members costs more than building the file.)
         info["cv"] = dict(cfg["cv"])
-        digest = export.save_ensemble(
+        info["windows"] = json.loads((root / "cv" / "cv.json").read_text(encoding="utf-8"))["windows"]
+        record["sha256"] = export.save_ensemble(
             fold_model_paths(root / "cv" / "folds", cfg["cv"]["folds"]), path, train_info=info
         )
-        seconds = 0.0
+        record["fit_seconds"] = 0.0
     else:
-        from lvadcore.train import fit
+        from lvadcore.train import fit, predict
 
+        windows = _windows(cfg, root)
+        info["windows"] = len(windows)
         res = fit(
             windows.x, windows.y, network(cfg), train_config(cfg), progress=progress, desc="final model"
         )
-        info["final_seconds"] = seconds = res.seconds
-        digest = export.save(res.model, path, train_info=info)
-    # In-sample: every training window (for the fold ensemble, each was in all but one member's
-    # training folds).
-    fit_metrics = agreement(export.load_rust(path).predict(windows.x), windows.y)
+        info["final_seconds"] = record["fit_seconds"] = res.seconds
+        info["final_fit"] = agreement(predict(res.model, windows.x, engine="rust"), windows.y)
+        record["training_rmse"] = info["final_fit"]["rmse"]
+        record["sha256"] = export.save(res.model, path, train_info=info)
     shutil.copyfile(path, root / "model.safetensors")
-    return {
-        "sha256": digest,
-        "estimator": cfg["model"]["estimator"],
-        "training_rmse": fit_metrics["rmse"],
-        "fit_seconds": seconds,
-    }
+    return record
 
 
 def _evaluate(cfg: Config, root: Path, sdir: Path, progress: bool) -> dict[str, Any]:

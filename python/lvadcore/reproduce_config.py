@@ -11,8 +11,8 @@ Sections and keys (the defaults are `--quick`'s; `--full` uses the paper's sizes
     [network]       fc, slope, dropout, batch_norm (`lvadcore.model.CnnConfig`; the convolutions are Fig. 3's)
     [training]      iterations, batch_size, lr, lr_schedule, seed, bn_recalibrate, precision
     [cv]            mode ("random": the paper's split of runs; "patient": split of patients), folds
-    [model]         estimator ("folds": the mean of the CV fold models; "final": one CNN trained on every
-                    window, the paper's)
+    [model]         estimator ("final": one CNN trained on every window, the paper's; "folds": the mean
+                    of the CV fold models, no more training)
     [controller]    law, update, u_scale and [controller.settings] (`lvadcore.control.ControllerConfig`)
 
 An unknown section or key raises `UnknownNameError`, a bad value `InvalidValueError`, a file that is
@@ -298,9 +298,10 @@ FULL: dict[str, dict[str, Any]] = {
         "precision": "bf16",
     },
     "cv": {"mode": "random", "folds": 10},
-    # The paper trains one more CNN on every window; the mean of the ten fold models needs no more
-    # training and is the estimator of the closed loop by default [ASSUMED, docs/model.md].
-    "model": {"estimator": "folds"},
+    # The paper's: one more CNN trained on every window. "folds" (the mean of the ten fold models)
+    # skips that fit but measured worse in closed loop (Table IV RMSE 2.33 against 2.12 mmHg,
+    # out/full11 against out/full9; docs/model.md assumption 15).
+    "model": {"estimator": "final"},
     "controller": {
         "law": "ffdl",
         "update": "sample",

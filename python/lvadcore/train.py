@@ -578,7 +578,7 @@ def _fold_model(rdir: Path | None, i: int, key: str, folds: int) -> tuple[Path, 
     """Where fold i's model is exported and the train_info it carries (None: not kept)."""
     if rdir is None:
         return None
-    return rdir / f"fold_{i + 1}.safetensors", {"cv_key": key, "fold": i + 1, "folds": folds}
+    return _fold_model_path(rdir, i), {"cv_key": key, "fold": i + 1, "folds": folds}
 
 
 def _predict_fold(
@@ -599,7 +599,7 @@ def _predict_fold(
 def fold_model_paths(resume_dir: str | Path, folds: int) -> list[Path]:
     """The model files a `cross_validate(..., resume_dir=...)` of `folds` folds left, in fold order;
     a `FormatError` names the first fold whose file is missing."""
-    paths = [Path(resume_dir) / f"fold_{i + 1}.safetensors" for i in range(folds)]
+    paths = [_fold_model_path(Path(resume_dir), i) for i in range(folds)]
     for p in paths:
         if not p.is_file():
             raise FormatError(
@@ -631,6 +631,10 @@ def _fold_path(rdir: Path, i: int) -> Path:
     return rdir / f"fold_{i + 1}.npz"
 
 
+def _fold_model_path(rdir: Path, i: int) -> Path:
+    return rdir / f"fold_{i + 1}.safetensors"
+
+
 def _save_fold(
     rdir: Path, i: int, key: str, va: NDArray[np.int64], est: NDArray[np.float64], secs: float
 ) -> None:
@@ -655,7 +659,7 @@ def _load_fold(
             if str(z["key"]) != key or not np.array_equal(z["va"], va):
                 return None
             saved = np.asarray(z["est"], dtype=np.float64), float(z["seconds"])
-        _, meta = export.read_safetensors(rdir / f"fold_{i + 1}.safetensors")
+        _, meta = export.read_safetensors(_fold_model_path(rdir, i))
         if json.loads(meta.get("train_info", "{}")).get("cv_key") != key:
             return None
         return saved

@@ -6,7 +6,9 @@
 //! samples, L/min) is normalised by the stored input mean and SD, and the output de-normalised by
 //! the stored output mean and SD, so the file is the whole estimator. Loading checks the format tag,
 //! every tensor's dtype and shape against the architecture, the chained shapes, finiteness and the
-//! SHA-256 checksum; inference reuses a [`Workspace`] and allocates nothing per call.
+//! SHA-256 checksum; inference reuses a [`Workspace`] and allocates nothing per call. An ensemble
+//! file (`lvadcore-cnn-ensemble-1`) holds several such networks, each checked the same way, and
+//! estimates their mean ([`Cnn::from_bytes`]).
 //!
 //! Inference runs in f32 with register-blocked convolution kernels (a block of output channels
 //! times a few 8-float vectors of positions accumulate over every tap before one store), with the
