@@ -430,43 +430,22 @@ fn malformed_ensembles_are_refused() {
     let singles: Vec<Vec<u8>> = (0..2)
         .map(|s| to_bytes(&make_model(30 + s), |_, _| {}))
         .collect();
-    let meta = |key: &'static str, v: serde_json::Value| {
-        move |h: &mut serde_json::Map<String, serde_json::Value>| {
-            h["__metadata__"][key] = v.clone();
-        }
-    };
-    refused(
-        &ensemble_bytes(&singles, meta("members", "0".into())),
-        "members",
-    );
-    refused(
-        &ensemble_bytes(&singles, meta("members", "65".into())),
-        "members",
-    );
-    refused(
-        &ensemble_bytes(&singles, meta("members", "1.5".into())),
-        "members",
-    );
-    refused(
-        &ensemble_bytes(&singles, meta("members", "3".into())),
-        "members.2.",
-    );
-    refused(
-        &ensemble_bytes(&singles, meta("checksum", "00".into())),
-        "checksum",
-    );
-    refused(
-        &ensemble_bytes(&singles, meta("input_length", "65".into())),
-        "members.0.input_length",
-    );
-    refused(
-        &ensemble_bytes(&singles, meta("members.1.input_std", "-1".into())),
-        "members.1.input_std",
-    );
-    refused(
-        &ensemble_bytes(&singles, meta("members.1.checksum", "ab".into())),
-        "members.1.checksum",
-    );
+    // (metadata key, value written there, what the error must name)
+    for (key, value, needle) in [
+        ("members", "0", "members"),
+        ("members", "65", "members"),
+        ("members", "1.5", "members"),
+        ("members", "3", "members.2."),
+        ("checksum", "00", "checksum"),
+        ("input_length", "65", "members.0.input_length"),
+        ("members.1.input_std", "-1", "members.1.input_std"),
+        ("members.1.checksum", "ab", "members.1.checksum"),
+    ] {
+        let bytes = ensemble_bytes(&singles, |h| {
+            h["__metadata__"][key] = value.into();
+        });
+        refused(&bytes, needle);
+    }
     refused(
         &ensemble_bytes(&singles, |h| {
             h.remove("members.1.layers.2.bias");
