@@ -101,34 +101,33 @@ def test_rerun_skips_and_a_controller_change_reruns_only_what_depends_on_it(
     assert ev["config"]["controllers"]["measured"]["u_scale"] == pytest.approx(12.0)
 
 
-def test_the_closed_loop_cnn_is_a_final_fit_or_the_fold_ensemble(
+def test_the_closed_loop_cnn_is_the_fold_ensemble_or_a_final_fit(
     study: tuple[Path, dict[str, dict[str, Any]]], tmp_path: Path
 ) -> None:
-    """By default the model stage trains one CNN on every window (the paper's); `[model] estimator =
-    "folds"` averages the CV fold models instead (no training), and reruns only the model and what
-    follows."""
+    """By default the model stage averages the CV fold models (no training); `[model] estimator =
+    "final"` trains one CNN on every window instead (the paper's), and reruns only the model and
+    what follows."""
     from lvadcore import _core
     from lvadcore.export import ENSEMBLE_FORMAT, read_safetensors
 
     src, first = study
-    assert _core.CnnModel(str(src / "model.safetensors")).members == 1
-    info = first["model"]["info"]
-    assert info["estimator"] == "final" and info["fit_seconds"] > 0 and _finite(info["training_rmse"])
-    out = tmp_path / "out"
-    shutil.copytree(src, out)
-    folds = reproduce.run(tiny(model={"estimator": "folds"}), out, progress=False, echo=False)
-    assert [s for s, r in folds.items() if not r["skipped"]] == ["model", "evaluate", "report"]
-    assert folds["model"]["info"]["fit_seconds"] == 0.0
-    _, meta = read_safetensors(out / "model" / "model.safetensors")
+    _, meta = read_safetensors(src / "model" / "model.safetensors")
     assert meta["format"] == ENSEMBLE_FORMAT and meta["members"] == "2"
     for m in range(2):
-        _, fold = read_safetensors(out / "cv" / "folds" / f"fold_{m + 1}.safetensors")
+        _, fold = read_safetensors(src / "cv" / "folds" / f"fold_{m + 1}.safetensors")
         assert meta[f"members.{m}.checksum"] == fold["checksum"]
-    assert _core.CnnModel(str(out / "model.safetensors")).members == 2
-    assert (
-        json.loads(meta["train_info"])["windows"]
-        == json.loads((out / "cv" / "cv.json").read_text())["windows"]
-    )
+    assert _core.CnnModel(str(src / "model.safetensors")).members == 2
+    cv_doc = json.loads((src / "cv" / "cv.json").read_text())
+    assert json.loads(meta["train_info"])["windows"] == cv_doc["windows"]
+    info = first["model"]["info"]
+    assert info["estimator"] == "folds" and info["fit_seconds"] == 0.0
+    out = tmp_path / "out"
+    shutil.copytree(src, out)
+    final = reproduce.run(tiny(model={"estimator": "final"}), out, progress=False, echo=False)
+    assert [s for s, r in final.items() if not r["skipped"]] == ["model", "evaluate", "report"]
+    assert _core.CnnModel(str(out / "model.safetensors")).members == 1
+    info = final["model"]["info"]
+    assert info["estimator"] == "final" and info["fit_seconds"] > 0 and _finite(info["training_rmse"])
 
 
 def test_fingerprints_follow_the_dependencies() -> None:

@@ -11,8 +11,8 @@ Sections and keys (the defaults are `--quick`'s; `--full` uses the paper's sizes
     [network]       fc, slope, dropout, batch_norm (`lvadcore.model.CnnConfig`; the convolutions are Fig. 3's)
     [training]      iterations, batch_size, lr, lr_schedule, seed, bn_recalibrate, precision
     [cv]            mode ("random": the paper's split of runs; "patient": split of patients), folds
-    [model]         estimator ("final": one CNN trained on every window, the paper's; "folds": the mean
-                    of the CV fold models, no more training)
+    [model]         estimator ("folds": the mean of the CV fold models, no more training; "final": one
+                    CNN trained on every window, the paper's)
     [controller]    law, update, u_scale and [controller.settings] (`lvadcore.control.ControllerConfig`)
 
 An unknown section or key raises `UnknownNameError`, a bad value `InvalidValueError`, a file that is
@@ -298,10 +298,10 @@ FULL: dict[str, dict[str, Any]] = {
         "precision": "bf16",
     },
     "cv": {"mode": "random", "folds": 10},
-    # The paper's: one more CNN trained on every window. "folds" (the mean of the ten fold models)
-    # skips that fit but measured worse in closed loop (Table IV RMSE 2.33 against 2.12 mmHg,
-    # out/full11 against out/full9; docs/model.md assumption 15).
-    "model": {"estimator": "final"},
+    # The mean of the ten CV fold models, not the paper's one more CNN on every window: no more
+    # training, and in closed loop better than a typical final CNN (Table IV RMSE 2.33 mmHg against
+    # 2.12, 3.26 and 2.69 for final CNNs of seeds 0, 1 and 2) [ASSUMED, docs/model.md assumption 15].
+    "model": {"estimator": "folds"},
     "controller": {
         "law": "ffdl",
         "update": "sample",
