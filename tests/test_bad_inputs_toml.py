@@ -469,6 +469,12 @@ REPRO_ROWS: list[tuple[str, str, type[LvadError], list[str]]] = [
     ),
     ("iterations zero", "[training]\niterations = 0\n", InvalidValueError, ["training.iterations", "0"]),
     (
+        "estimator unknown",
+        "[model]\nestimator = 'mean'\n",
+        InvalidValueError,
+        ["model.estimator", "'mean'", "folds, final"],
+    ),
+    (
         "bn_recalibrate negative",
         "[training]\nbn_recalibrate = -1\n",
         InvalidValueError,

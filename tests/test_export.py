@@ -269,6 +269,7 @@ def test_malformed_ensembles_are_refused(ensemble: tuple[list[Path], Path], tmp_
             meta,
             "no member",
         ),
+        "bare tensor name": ({**tensors, "members": tensors["members.0.layers.0.bias"]}, meta, "no member"),
         "member length": (tensors, {**meta, "input_length": "500"}, "500"),
     }
     for name, (t, m, pattern) in cases.items():

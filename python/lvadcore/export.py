@@ -13,15 +13,15 @@ dropout is absent at inference), "input_length", "fs", "input_mean", "input_std"
 concatenated tensor bytes in the order layers.0.weight, layers.0.bias, layers.1.weight, ...
 
 Inference is `y = f((x - input_mean) / input_std) * output_std + output_mean` with zero padding in the
-normalised domain.
+normalised domain. Reading, writing and the reference forward pass here need numpy only (the
+safetensors format is parsed and written directly), so the core install estimates without torch or
+safetensors; exporting from torch needs the `train` extra.
 
 An ensemble file (format "lvadcore-cnn-ensemble-1", `save_ensemble`) holds several such networks:
 member m's tensors and metadata keys under `members.{m}.`, and its own "members" (count), "input_length",
 "fs", "lvadcore_version", "train_info" and "checksum" (SHA-256 hex of the members' checksums, in
 order, concatenated). Its estimate is the mean of the members'; `load_numpy`, `load_rust` and the
-closed loop take either kind. Reading and the reference forward pass here need numpy only (the safetensors
-header is parsed directly), so the core install estimates without torch or safetensors; exporting
-needs torch (the `train` extra).
+closed loop take either kind.
 """
 
 from __future__ import annotations
@@ -524,12 +524,10 @@ class NumpyEnsemble:
             ) from None
         if not 1 <= k <= MAX_MEMBERS:
             raise _bad(path, f"metadata 'members' is {k} (allowed: 1 <= members <= {MAX_MEMBERS})")
-        owned = {f"members.{m}." for m in range(k)}
+        owned = tuple(f"members.{m}." for m in range(k))
         for name in tensors:
-            if name.split(".", 2)[0] != "members" or f"members.{name.split('.', 2)[1]}." not in owned:
-                raise _bad(
-                    path, f"tensor {name!r} belongs to no member (not used; allowed: members.0-{k - 1})"
-                )
+            if not name.startswith(owned):
+                raise _bad(path, f"tensor {name!r} belongs to no member of {k} (not used)")
         nets = []
         for m in range(k):
             pre = f"members.{m}."

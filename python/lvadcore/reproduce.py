@@ -150,10 +150,11 @@ def _pick(cfg: Config, key: str) -> Any:
 
 def depends(cfg: Config, stage: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
     """The configuration keys and upstream stages of `stage`: `DEPENDS`, where the fold ensemble
-    (`[model] estimator = "folds"`) adds the CV's keys and stage to the model's."""
+    (`[model] estimator = "folds"`) adds the CV stage (whose fingerprint covers its keys) to the
+    model's upstream."""
     keys, ups = DEPENDS[stage]
     if stage == "model" and cfg["model"]["estimator"] == "folds":
-        return (*keys, *DEPENDS["cv"][0]), (*ups, "cv")
+        return keys, (*ups, "cv")
     return keys, ups
 
 

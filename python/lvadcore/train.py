@@ -308,13 +308,8 @@ def predict(
     if engine == "rust":
         import tempfile
 
-        from lvadcore import export
-
         with tempfile.TemporaryDirectory(prefix="lvadcore-predict-") as tmp:
-            path = Path(tmp) / "model.safetensors"
-            export.save(model, path)
-            cnn = export.load_rust(path)
-        return np.asarray(cnn.predict(np.ascontiguousarray(x, dtype=np.float32)), dtype=np.float64)
+            return _exported_estimates(model, x, Path(tmp) / "model.safetensors")
     xs = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
     out = [model(xs[s : s + batch]).double().numpy() for s in range(0, len(xs), batch)]
     return np.concatenate(out) if out else np.zeros(0)
@@ -584,15 +579,22 @@ def _fold_model(rdir: Path | None, i: int, key: str, folds: int) -> tuple[Path, 
 def _predict_fold(
     model: PreloadCnn, x: NDArray[np.float32], save: tuple[Path, dict[str, Any]] | None
 ) -> NDArray[np.float64]:
-    """The validation windows' estimates by the Rust engine, exporting the model to `save` first
-    when given (the estimates then come from that file, as `predict(engine="rust")` would give)."""
+    """The validation windows' estimates by the Rust engine, from the model exported to `save`
+    when given (a temporary file otherwise, as `predict(engine="rust")`)."""
     if save is None:
         return predict(model, x, engine="rust")
+    model.eval()
+    return _exported_estimates(model, x, save[0], save[1])
+
+
+def _exported_estimates(
+    model: PreloadCnn, x: NDArray[np.float32], path: Path, train_info: dict[str, Any] | None = None
+) -> NDArray[np.float64]:
+    """Export the (eval-mode) `model` to `path` and estimate `x` with the Rust engine of that file."""
     from lvadcore import export
 
-    model.eval()
-    export.save(model, save[0], train_info=save[1])
-    cnn = export.load_rust(save[0])
+    export.save(model, path, train_info=train_info)
+    cnn = export.load_rust(path)
     return np.asarray(cnn.predict(np.ascontiguousarray(x, dtype=np.float32)), dtype=np.float64)
 
 

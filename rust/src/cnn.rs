@@ -418,9 +418,6 @@ impl Cnn {
                 got: window.len(),
             });
         }
-        if let [net] = self.nets.as_slice() {
-            return Ok(net.predict(window, ws));
-        }
         let sum: f64 = self.nets.iter().map(|n| n.predict(window, ws)).sum();
         #[allow(clippy::cast_precision_loss)]
         Ok(sum / self.nets.len() as f64)
