@@ -230,8 +230,9 @@ def rows(res: dict[str, Any]) -> list[list[str]]:
 
 def projection(cl: Any, co: Any, tr: Any) -> dict[str, tuple[float, float, float]]:
     """(median, min, max) minutes of each `reproduce --full` stage from the measured costs: the
-    training cohort at the 2-thread rate; CV folds x iterations and the final model's iterations
-    at the measured Adam iteration (the CV's at the rate of one 1-thread process per core when
+    training cohort at the 2-thread rate; CV folds x iterations and, where `[model] estimator` is
+    "final", the final model's iterations at the measured Adam iteration (the default "folds"
+    ensemble trains nothing more) (the CV's at the rate of one 1-thread process per core when
     benchmarks/train.py timed them, as the reproduction trains them); the evaluation's tune jobs
     and patients x scenarios x (CNN, measured, constant) closed-loop runs on one core, divided by
     the measured 2-thread speed-up of the cohort. Window extraction, I/O of the CV stage and the
@@ -244,6 +245,7 @@ def projection(cl: Any, co: Any, tr: Any) -> dict[str, tuple[float, float, float
     n_train = tc["patients"] * 6 * len(tc["speeds"])
     folds, iters = FULL["cv"]["folds"], FULL["training"]["iterations"]
     n_test = te["patients"]
+    fit = iters if FULL["model"]["estimator"] == "final" else 0
     r1 = next(r for r in co["rows"] if r["threads"] == 1)
     r2 = next(r for r in co["rows"] if r["threads"] == 2)
     speedup = r2["median_runs_s"] / r1["median_runs_s"]
@@ -272,7 +274,7 @@ def projection(cl: Any, co: Any, tr: Any) -> dict[str, tuple[float, float, float
             folds * iters * cv_it * tr["min_s"] / med / 60,
             folds * iters * cv_it * tr["max_s"] / med / 60,
         ),
-        "model": (iters * tr["median_s"] / 60, iters * tr["min_s"] / 60, iters * tr["max_s"] / 60),
+        "model": (fit * tr["median_s"] / 60, fit * tr["min_s"] / 60, fit * tr["max_s"] / 60),
         "evaluate": (
             per_patient[0] / 1e3 / speedup / 60,
             per_patient[1] / 1e3 / speedup / 60,
