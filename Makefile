@@ -57,8 +57,8 @@ lint: venv ## cargo fmt --check, clippy -D warnings (with and without pyo3), ruf
 	cargo fmt --all --check
 	$(CARGO_ENV) cargo clippy --all-targets -- -D warnings
 	$(CARGO_ENV) cargo clippy -p lvadcore --all-targets --features python -- -D warnings
-	$(VENV)/bin/ruff check python tests fuzz
-	$(VENV)/bin/ruff format --check python tests fuzz
+	$(VENV)/bin/ruff check python tests fuzz scripts benchmarks
+	$(VENV)/bin/ruff format --check python tests fuzz scripts benchmarks
 	$(VENV)/bin/mypy
 	$(MAKE) --no-print-directory stubtest
 

@@ -9,7 +9,12 @@ under-fitting (training RMSE close to validation RMSE) can be told from over-fit
     python scripts/lr_study.py --data out/full4/train_data/data --mode random --fold 1 \
         --settings constant:1e-3 cosine:1e-3 cosine:3e-3 --precision bf16
 
-Each setting is SCHEDULE:LR with SCHEDULE one of `TrainConfig.lr_schedule`'s choices.
+Each setting is SCHEDULE:LR or SCHEDULE:LR:ITERATIONS, SCHEDULE one of `TrainConfig.lr_schedule`'s
+choices; ITERATIONS overrides --iterations for that setting (the schedule spans its own iterations),
+so longer training can be compared on the same fold:
+
+    python scripts/lr_study.py --data out/full9/train_data/data --mode patient --fold 1 \
+        --settings cosine:3e-3:2000 --precision bf16
 """
 
 from __future__ import annotations
@@ -33,10 +38,13 @@ def _run(
     from lvadcore.train import TrainConfig, fit, make_folds, predict, recalibrate_batch_norm
     from lvadcore.windows import load_cohort
 
-    schedule, lr = setting.split(":")
+    schedule, lr, *its = setting.split(":")
+    iterations = int(its[0]) if its else iterations
     windows = load_cohort(data)
     # One torch thread (fit sets it), so two settings train side by side.
-    cfg = TrainConfig(threads=1, precision=precision, iterations=iterations, lr_schedule=schedule, lr=float(lr))
+    cfg = TrainConfig(
+        threads=1, precision=precision, iterations=iterations, lr_schedule=schedule, lr=float(lr)
+    )
     tr, va = make_folds(windows, mode, 10, cfg.seed)[fold - 1]
     res = fit(windows.x[tr], windows.y[tr], None, cfg)
     sample = np.random.default_rng(0).choice(tr, size=min(TRAIN_SAMPLE, len(tr)), replace=False)
@@ -60,7 +68,7 @@ def main() -> None:
     ap.add_argument("--data", required=True, help="cohort directory (lvadcore cohort --out DIR)/data")
     ap.add_argument("--mode", choices=("random", "patient"), default="random")
     ap.add_argument("--fold", type=int, default=1, help="fold number, 1-10")
-    ap.add_argument("--settings", nargs="+", required=True, help="SCHEDULE:LR, e.g. cosine:3e-3")
+    ap.add_argument("--settings", nargs="+", required=True, help="SCHEDULE:LR[:ITERATIONS], e.g. cosine:3e-3")
     ap.add_argument("--precision", choices=("fp32", "bf16"), default="bf16")
     ap.add_argument("--iterations", type=int, default=1000)
     ap.add_argument("--workers", type=int, default=2)
@@ -77,7 +85,7 @@ def main() -> None:
     args = [(a.data, a.mode, a.fold, s, a.precision, a.iterations, a.recalibrate) for s in a.settings]
     with ctx.Pool(a.workers) as pool:
         rows = pool.starmap(_run, args)
-    print(f"{a.mode} fold {a.fold}, {a.precision}, {a.iterations} iterations")
+    print(f"{a.mode} fold {a.fold}, {a.precision}, {a.iterations} iterations unless the setting says")
     print(f"{'setting':<22}{'val RMSE':>10}{'val R':>8}{'val bias':>10}{'train RMSE':>12}{'loss':>9}{'s':>7}")
     for r in rows:
         for tag in ("", "+recal"):
