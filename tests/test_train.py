@@ -435,3 +435,102 @@ def test_fit_with_recalibration_changes_only_the_batch_norm_statistics(cohort: W
     for bad in (-1, True, 2.0):
         with pytest.raises(InvalidValueError, match="bn_recalibrate"):
             TrainConfig(bn_recalibrate=bad)  # type: ignore[arg-type]
+
+
+_STOP_SCRIPT = """
+import numpy as np
+from lvadcore.cli import exit_on_sigterm
+from lvadcore.train import TrainConfig, cross_validate
+from lvadcore.windows import Windows
+
+n = 240
+rng = np.random.default_rng(0)
+w = Windows(
+    x=rng.standard_normal((n, 600)).astype(np.float32),
+    y=rng.standard_normal(n).astype(np.float32),
+    run_id=np.arange(n) // 10,
+    patient_id=np.arange(n) // 40,
+    scenario=np.full(n, "s"),
+    speed=np.zeros(n, np.float32),
+    t_peak=np.zeros(n, np.float32),
+    beat=np.zeros(n, np.int64),
+)
+with exit_on_sigterm():
+    cross_validate(w, "patient", folds=2, config=TrainConfig(iterations=10**7, batch_size=8, threads=2),
+                   workers=2)
+"""
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="needs Linux /proc")
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGKILL"])
+def test_stopped_cv_leaves_no_workers(tmp_path: Path, sig: str) -> None:
+    """A CV run stopped while its fold workers train leaves none of them running: SIGTERM (under
+    `exit_on_sigterm`, as the CLI runs) terminates them and removes the temporary window file; after
+    SIGKILL of the parent each worker notices within a second and exits."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    env = {**os.environ, "TMPDIR": str(tmp_path)}
+    proc = subprocess.Popen([sys.executable, "-c", _STOP_SCRIPT], env=env)
+    try:
+        deadline = time.monotonic() + 120
+        workers: list[int] = []
+        while time.monotonic() < deadline and proc.poll() is None:
+            # The resource tracker is a child too; the fold workers are the two others.
+            kids = [k for k in _children(proc.pid) if "resource_tracker" not in _cmdline(k)]
+            if len(kids) >= 2 and all(_busy(k) for k in kids):
+                workers = kids
+                break
+            time.sleep(0.5)
+        assert len(workers) == 2, "the two fold workers never started"
+        proc.send_signal(getattr(signal, sig))
+        code = proc.wait(timeout=60)
+        deadline = time.monotonic() + 15
+        while time.monotonic() < deadline and any(_alive(k) for k in workers):
+            time.sleep(0.2)
+        assert not any(_alive(k) for k in workers)
+        if sig == "SIGTERM":
+            assert code == 128 + signal.SIGTERM
+            assert not list(tmp_path.glob("lvadcore-cv-*"))
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+def _busy(pid: int) -> bool:
+    """Whether a worker has started its fold (past torch's import: some CPU time used)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return False
+    return int(fields[11]) + int(fields[12]) > 100  # utime + stime, clock ticks

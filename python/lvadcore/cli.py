@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
-from collections.abc import Sequence
+import threading
+from collections.abc import Iterator, Sequence
 from typing import Protocol
 
 from lvadcore import __version__
@@ -44,10 +47,32 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@contextlib.contextmanager
+def exit_on_sigterm() -> Iterator[None]:
+    """While inside, SIGTERM (`kill`, a scheduler's stop) raises SystemExit(143) in the main thread,
+    so `finally` blocks and context managers run: CV fold workers are terminated and temporary files
+    removed, as with Ctrl-C, instead of the process vanishing and its workers training on. Files are
+    only ever replaced atomically, so nothing already written is left half-written either way.
+    Outside the main thread it does nothing (signal handlers can only be set there)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: object) -> None:
+        raise SystemExit(128 + signum)
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        code: int = args._run(args)
+        with exit_on_sigterm():
+            code: int = args._run(args)
     except SimulationError as e:
         print(f"lvadcore {args.command}: simulation failed: {e}", file=sys.stderr)
         return EXIT_FAILED

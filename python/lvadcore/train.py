@@ -22,7 +22,9 @@ import dataclasses
 import hashlib
 import json
 import math
+import os
 import shutil
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -513,7 +515,10 @@ def _train_folds_parallel(
 ) -> None:
     """Train the `pending` folds in `workers` spawned processes; the windows reach them as one
     memory-mapped .npy file (no copy per task). A fold that fails stops the run after the folds
-    already running have finished and been saved."""
+    already running have finished and been saved. An interruption of this process (Ctrl-C, or
+    SIGTERM under the CLI, see `cli.exit_on_sigterm`) terminates the workers at once and removes the
+    temporary file; a worker whose parent dies by any means (SIGKILL too) exits within a second
+    (`_watch_parent`) instead of training on unseen."""
     import multiprocessing
     import tempfile
     from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -522,7 +527,10 @@ def _train_folds_parallel(
         xpath = Path(tmp) / "x.npy"
         np.save(xpath, np.ascontiguousarray(windows.x, dtype=np.float32))
         ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        pool = ProcessPoolExecutor(
+            max_workers=workers, mp_context=ctx, initializer=_watch_parent, initargs=(os.getpid(),)
+        )
+        with pool:
             futures: dict[Future[tuple[NDArray[np.float64], float]], int] = {
                 pool.submit(
                     _fold_task,
@@ -537,21 +545,44 @@ def _train_folds_parallel(
                 for i in pending
             }
             error: BaseException | None = None
-            while futures:
-                finished, _ = wait(futures, return_when=FIRST_COMPLETED)
-                for fut in finished:
-                    i = futures.pop(fut)
-                    try:
-                        est, secs = fut.result()
-                    except BaseException as exc:  # re-raised below, after the running folds end
-                        if error is None:
-                            error = exc
-                            for other in futures:
-                                other.cancel()
-                        continue
-                    finish(i, est, secs, True)
+            try:
+                while futures:
+                    finished, _ = wait(futures, return_when=FIRST_COMPLETED)
+                    for fut in finished:
+                        i = futures.pop(fut)
+                        try:
+                            est, secs = fut.result()
+                        except BaseException as exc:  # re-raised below, after the running folds end
+                            if error is None:
+                                error = exc
+                                for other in futures:
+                                    other.cancel()
+                            continue
+                        finish(i, est, secs, True)
+            except (KeyboardInterrupt, SystemExit):  # interrupted: stop the workers now
+                _stop_workers(pool)
+                raise
             if error is not None:
                 raise error
+
+
+def _watch_parent(parent: int) -> None:
+    """Fold-worker initialiser: exit as soon as the process that started this one is gone."""
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="lvadcore-parent-watch", daemon=True).start()
+
+
+def _stop_workers(pool: Any) -> None:
+    """Cancel what has not started and terminate the running fold workers (their folds are lost;
+    folds already saved for resuming stay)."""
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in list((getattr(pool, "_processes", None) or {}).values()):
+        proc.terminate()
 
 
 def _fold_task(
