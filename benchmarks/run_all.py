@@ -230,10 +230,10 @@ def rows(res: dict[str, Any]) -> list[list[str]]:
 
 def projection(cl: Any, co: Any, tr: Any) -> dict[str, tuple[float, float, float]]:
     """(median, min, max) minutes of each `reproduce --full` stage from the measured costs: the
-    training cohort at the 2-thread rate; CV folds x iterations and, where `[model] estimator` is
-    "final", the final model's iterations at the measured Adam iteration (the default "folds"
-    ensemble trains nothing more) (the CV's at the rate of one 1-thread process per core when
-    benchmarks/train.py timed them, as the reproduction trains them); the evaluation's tune jobs
+    training cohort at the 2-thread rate; CV folds x iterations at the rate of one 1-thread
+    process per core when benchmarks/train.py timed them (as the reproduction trains them); the
+    final model's iterations at the measured Adam iteration only where `[model] estimator` is
+    "final" (the default fold ensemble trains nothing more); the evaluation's tune jobs
     and patients x scenarios x (CNN, measured, constant) closed-loop runs on one core, divided by
     the measured 2-thread speed-up of the cohort. Window extraction, I/O of the CV stage and the
     report are not counted."""

@@ -5,6 +5,10 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
+import subprocess
+import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -461,24 +465,39 @@ with exit_on_sigterm():
 """
 
 
+def _stat(pid: int | str) -> list[str] | None:
+    """The fields of /proc/PID/stat after the command name (state first), or None once it is gone."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+
+
 def _children(pid: int) -> list[int]:
-    out = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == pid:
-            out.append(int(stat.parent.name))
-    return out
+    kids = []
+    for d in Path("/proc").glob("[0-9]*"):
+        fields = _stat(d.name)
+        if fields is not None and int(fields[1]) == pid:
+            kids.append(int(d.name))
+    return kids
 
 
 def _alive(pid: int) -> bool:
+    fields = _stat(pid)
+    return fields is not None and fields[0] != "Z"
+
+
+def _busy(pid: int) -> bool:
+    """Whether a worker has started its fold (past torch's import: some CPU time used)."""
+    fields = _stat(pid)
+    return fields is not None and int(fields[11]) + int(fields[12]) > 100  # utime + stime, ticks
+
+
+def _cmdline(pid: int) -> str:
     try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
     except OSError:
-        return False
-    return state != "Z"
+        return ""
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="needs Linux /proc")
@@ -487,12 +506,6 @@ def test_stopped_cv_leaves_no_workers(tmp_path: Path, sig: str) -> None:
     """A CV run stopped while its fold workers train leaves none of them running: SIGTERM (under
     `exit_on_sigterm`, as the CLI runs) terminates them and removes the temporary window file; after
     SIGKILL of the parent each worker notices within a second and exits."""
-    import os
-    import signal
-    import subprocess
-    import sys
-    import time
-
     env = {**os.environ, "TMPDIR": str(tmp_path)}
     proc = subprocess.Popen([sys.executable, "-c", _STOP_SCRIPT], env=env)
     try:
@@ -518,19 +531,3 @@ def test_stopped_cv_leaves_no_workers(tmp_path: Path, sig: str) -> None:
     finally:
         if proc.poll() is None:
             proc.kill()
-
-
-def _cmdline(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
-    except OSError:
-        return ""
-
-
-def _busy(pid: int) -> bool:
-    """Whether a worker has started its fold (past torch's import: some CPU time used)."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return False
-    return int(fields[11]) + int(fields[12]) > 100  # utime + stime, clock ticks
