@@ -460,8 +460,8 @@ w = Windows(
     beat=np.zeros(n, np.int64),
 )
 with exit_on_sigterm():
-    cross_validate(w, "patient", folds=2, config=TrainConfig(iterations=10**7, batch_size=8, threads=2),
-                   workers=2)
+    cross_validate(w, "patient", folds=4, workers=2,
+                   config=TrainConfig(iterations=10**7, batch_size=8, threads=1, engine="eager"))
 """
 
 
@@ -488,9 +488,10 @@ def _alive(pid: int) -> bool:
 
 
 def _busy(pid: int) -> bool:
-    """Whether a worker has started its fold (past torch's import: some CPU time used)."""
+    """Whether a worker is training its fold: past the import of torch (6 s of CPU time here), which
+    the signal must not beat, or the test would not stop a fold mid-training."""
     fields = _stat(pid)
-    return fields is not None and int(fields[11]) + int(fields[12]) > 100  # utime + stime, ticks
+    return fields is not None and int(fields[11]) + int(fields[12]) > 1200  # utime + stime, ticks
 
 
 def _cmdline(pid: int) -> str:
@@ -505,7 +506,9 @@ def _cmdline(pid: int) -> str:
 def test_stopped_cv_leaves_no_workers(tmp_path: Path, sig: str) -> None:
     """A CV run stopped while its fold workers train leaves none of them running: SIGTERM (under
     `exit_on_sigterm`, as the CLI runs) terminates them and removes the temporary window file; after
-    SIGKILL of the parent each worker notices within a second and exits."""
+    SIGKILL of the parent each worker notices within a second and exits. Four folds on two workers,
+    so folds also wait in the pool's queue, as in a real 10-fold run; with SIGTERM the process must
+    also exit promptly (before this was tested, it waited for the running folds to finish)."""
     env = {**os.environ, "TMPDIR": str(tmp_path)}
     proc = subprocess.Popen([sys.executable, "-c", _STOP_SCRIPT], env=env)
     try:

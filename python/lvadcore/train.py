@@ -579,9 +579,12 @@ def _watch_parent(parent: int) -> None:
 
 def _stop_workers(pool: Any) -> None:
     """Cancel what has not started and terminate the running fold workers (their folds are lost;
-    folds already saved for resuming stay)."""
+    folds already saved for resuming stay). The processes are taken before `shutdown`, which drops
+    the pool's reference to them: terminated afterwards, none would be found, and the interpreter's
+    exit would wait for the running folds to finish."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
     pool.shutdown(wait=False, cancel_futures=True)
-    for proc in list((getattr(pool, "_processes", None) or {}).values()):
+    for proc in procs:
         proc.terminate()
 
 
