@@ -517,6 +517,10 @@ GENERATE_CASES: list[Case] = [
     ("threads negative", gen(threads=-2), InvalidValueError, ["threads", "-2", ">= 0"]),
     ("threads bool", gen(threads=True), InvalidValueError, ["threads", "True", ">= 0"]),
     ("threads str", gen(threads="4"), InvalidValueError, ["threads", "'4'", ">= 0"]),
+    ("writers negative", gen(writers=-1), InvalidValueError, ["writers", "-1", "0 to 64"]),
+    ("writers 65", gen(writers=65), InvalidValueError, ["writers", "65", "0 to 64"]),
+    ("writers bool", gen(writers=True), InvalidValueError, ["writers", "True", "'auto'"]),
+    ("writers str", gen(writers="two"), InvalidValueError, ["writers", "'two'", "'auto'"]),
 ]
 
 _X = np.zeros((3, 600), np.float32)

@@ -128,6 +128,8 @@ CASES: list[CliCase] = [
     ),
     ("cohort dt zero", [*COHORT, "--dt", "0"], ["'dt'", "0", "> 0"]),
     ("cohort threads negative", [*COHORT, "--threads=-2"], ["'--threads'", "-2", ">= 0"]),
+    ("cohort writers negative", [*COHORT, "--writers=-1"], ["--writers", "'-1'", "0 to 64, or auto"]),
+    ("cohort writers text", [*COHORT, "--writers", "many"], ["--writers", "'many'", "0 to 64, or auto"]),
     ("cohort disjoint-from missing", [*COHORT, "--disjoint-from", str(DIR / "nodata")], ["nodata"]),
     ("train data empty", TRAIN, [str(EMPTY_DATA), "runs.parquet"]),
     ("train iterations zero", [*TRAIN, "--iterations", "0"], ["'iterations'", "0", "integer >= 1"]),

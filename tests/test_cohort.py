@@ -1,5 +1,6 @@
-"""Cohorts and batch generation: sampling rule, disjointness, determinism across runs and thread
-counts, isolation of a bad patient, and tuning fidelity at small scale."""
+"""Cohorts and batch generation: sampling rule, disjointness, determinism across runs, thread
+counts and writer processes, a failed write, isolation of a bad patient, and tuning fidelity at
+small scale."""
 
 from __future__ import annotations
 
@@ -12,8 +13,8 @@ import pytest
 from lvadcore import _core, errors
 from lvadcore import scenarios as sc
 from lvadcore.cohort import Cohort, check_disjoint, make_cohort, table1_names
-from lvadcore.dataset import open_dataset
-from lvadcore.generate import fidelity, generate
+from lvadcore.dataset import open_dataset, read_run_attrs
+from lvadcore.generate import WRITER_MIN_RUNS, auto_writers, fidelity, generate
 from lvadcore.protocol import Protocol
 
 # A short training timeline keeps each run ~0.05 s.
@@ -136,6 +137,45 @@ def test_generate_refuses_other_generation_in_dir(tmp_path: Path) -> None:
     before = (out / "beats.parquet").read_bytes()
     rep = generate(make_cohort(1, 3), sc.select("postural"), [2500.0], SHORT, out, progress=False)
     assert rep.skipped == 1 and rep.ran == 0 and (out / "beats.parquet").read_bytes() == before
+
+
+def test_writer_processes_write_the_same_dataset(tmp_path: Path) -> None:
+    """Run files written by two writer processes are byte for byte those this process writes, and
+    so are the tables."""
+    a = _gen(tmp_path, "inline", make_cohort(2, 11), threads=2, writers=0)
+    b = _gen(tmp_path, "writers", make_cohort(2, 11), threads=2, writers=2)
+    files = sorted(p.name for p in (a / "runs").iterdir())
+    assert len(files) == 8 and files == sorted(p.name for p in (b / "runs").iterdir())
+    for name in files:
+        assert (a / "runs" / name).read_bytes() == (b / "runs" / name).read_bytes(), name
+    for name in ("beats.parquet", "runs.parquet", "patients.parquet"):
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
+
+
+def test_failed_write_in_a_writer_stops_and_resumes(tmp_path: Path) -> None:
+    """A run file that cannot be written (its path is a directory) stops the generation with the
+    OS error; every run file already there is complete, and once the path is freed the same call
+    finishes the dataset, equal to one written without the failure."""
+    ref = _gen(tmp_path, "ref", make_cohort(2, 11), threads=2)
+    out = tmp_path / "failed"
+    (out / "runs" / "run_00002.nc").mkdir(parents=True)
+    with pytest.raises(IsADirectoryError):
+        _gen(tmp_path, "failed", make_cohort(2, 11), threads=2, writers=2)
+    assert not (out / "beats.parquet").exists()
+    for p in (out / "runs").glob("run_*.nc"):
+        assert p.is_dir() or read_run_attrs(p) is not None, p.name
+    (out / "runs" / "run_00002.nc").rmdir()
+    _gen(tmp_path, "failed", make_cohort(2, 11), threads=2, writers=2)
+    assert not list((out / "runs").glob(".*"))  # no temporary file left
+    for name in ("beats.parquet", "runs.parquet"):
+        assert (out / name).read_bytes() == (ref / name).read_bytes(), name
+
+
+def test_auto_writers() -> None:
+    assert auto_writers(WRITER_MIN_RUNS - 1, 2) == 0  # a small cohort: not worth the processes
+    assert auto_writers(2400, 1) == 0  # one thread asked for: no second process either
+    assert auto_writers(2400, 2) == 2
+    assert auto_writers(2400, 16) == 4
 
 
 def test_bad_speeds(tmp_path: Path) -> None:

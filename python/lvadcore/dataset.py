@@ -143,20 +143,40 @@ def write_run(path: Path, attrs: Mapping[str, Any], result: Mapping[str, Any]) -
     variable here (it rescans the group on each create), more than the 23 beat columns can afford at
     thousands of runs. h5netcdf and xarray read the files (tests/test_dataset.py checks both).
     """
+    write_run_payload(path, run_payload(attrs, result))
+
+
+def run_payload(attrs: Mapping[str, Any], result: Mapping[str, Any]) -> dict[str, Any]:
+    """What a run file holds of a `_core` result, as plain picklable values (the kept waveforms
+    as float32, about 0.5 MB for 120 s): the work item `generate` hands to a writer process."""
+    names = [n for n, _ in channel_specs()]
+    channels: NDArray[np.float64] = result["channels"]
+    return {
+        "attrs": dict(attrs),
+        "waveforms": np.stack([channels[names.index(w)] for w in WAVEFORMS]).astype(np.float32),
+        "beats": np.asarray(result["beats"], dtype=np.float64),
+        "fs": float(result["fs"]),
+        "h": float(result["h"]),
+        "volume_error_max": float(result["volume_error_max"]),
+    }
+
+
+def write_run_payload(path: Path, payload: Mapping[str, Any]) -> None:
+    """Write one run file (atomically) from `run_payload`'s values; see `write_run`."""
     import h5py
 
-    names = [n for n, _ in channel_specs()]
     units = dict(channel_specs())
-    channels: NDArray[np.float64] = result["channels"]
-    beats: NDArray[np.float64] = result["beats"]
-    n, nb = channels.shape[1], beats.shape[0]
+    attrs: Mapping[str, Any] = payload["attrs"]
+    waveforms: NDArray[np.float32] = payload["waveforms"]
+    beats: NDArray[np.float64] = payload["beats"]
+    n, nb = waveforms.shape[1], beats.shape[0]
 
     def write(tmp: Path) -> None:
         with h5py.File(tmp, "w", libver="earliest", track_order=True) as f:
             f.attrs["_NCProperties"] = np.bytes_(f"version=2,lvadcore={__version__},h5py={h5py.__version__}")
             dims = {}
             for dimid, (dim, data, unit) in enumerate(
-                (("time", np.arange(n) / result["fs"], "s"), ("beat", np.arange(nb, dtype=np.int64), ""))
+                (("time", np.arange(n) / payload["fs"], "s"), ("beat", np.arange(nb, dtype=np.int64), ""))
             ):
                 d = f.create_dataset(dim, data=data, **_comp(len(data)))
                 d.make_scale(dim)
@@ -173,15 +193,15 @@ def write_run(path: Path, attrs: Mapping[str, Any], result: Mapping[str, Any]) -
                 v.attrs["_Netcdf4Coordinates"] = np.array([dimid], dtype=np.int32)
                 v.attrs["units"] = unit
 
-            for w in WAVEFORMS:
-                var(w, "time", channels[names.index(w)].astype(np.float32), units[w])
+            for w, wave in zip(WAVEFORMS, waveforms, strict=True):
+                var(w, "time", wave, units[w])
             for j, (col, unit) in enumerate(beat_specs()):
                 var(col, "beat", np.ascontiguousarray(beats[:, j]), unit)
             for k, val in attrs.items():
                 f.attrs[k] = val
-            f.attrs["fs"] = float(result["fs"])
-            f.attrs["h"] = float(result["h"])
-            f.attrs["volume_error_max"] = float(result["volume_error_max"])
+            f.attrs["fs"] = payload["fs"]
+            f.attrs["h"] = payload["h"]
+            f.attrs["volume_error_max"] = payload["volume_error_max"]
             f.attrs["lvadcore_version"] = __version__
             f.attrs["complete"] = 1
 

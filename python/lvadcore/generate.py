@@ -9,14 +9,18 @@ share nothing). Rerunning the same generation into the same directory skips fini
 from __future__ import annotations
 
 import math
+import os
 import time
+from collections import deque
 from collections.abc import Sequence
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+import lvadcore.workers
 from lvadcore import __version__, _core
 from lvadcore._spec import as_real
 from lvadcore.batch import stream
@@ -27,10 +31,11 @@ from lvadcore.dataset import (
     read_run_attrs,
     remove_stale_temps,
     run_path,
+    run_payload,
     run_summary,
     write_json,
     write_parquet,
-    write_run,
+    write_run_payload,
 )
 from lvadcore.errors import FormatError, InvalidValueError
 from lvadcore.protocol import Protocol
@@ -120,11 +125,16 @@ def generate(
     *,
     interpretation: Interpretation | None = None,
     command: Sequence[str] | None = None,
+    writers: int | str = 0,
 ) -> Report:
     """Generate (or finish) the dataset of `cohort` x `scenarios` x `speeds` under `protocol`.
 
     `speeds` is ignored for the paper protocol (the speed is tuned per patient). `threads` None or 0
     uses every core. `interpretation` is recorded in the manifest (the scenarios already carry it).
+    `writers`: processes that write the run files while the Rust pool simulates (0, the default:
+    this process writes them; "auto": `auto_writers`, as the CLI does). The files are the same
+    either way. Writer processes are spawned, so a script that asks for them needs the usual
+    `if __name__ == "__main__":` guard of multiprocessing code.
     """
     _check_speeds(speeds, protocol)
     if threads is not None and (
@@ -132,6 +142,15 @@ def generate(
     ):
         raise InvalidValueError(
             f"invalid value for 'threads': {threads!r} (allowed: >= 0)", "threads", repr(threads), ">= 0"
+        )
+    if writers != "auto" and (
+        isinstance(writers, bool) or not isinstance(writers, int | np.integer) or not 0 <= writers <= 64
+    ):
+        raise InvalidValueError(
+            f"invalid value for 'writers': {writers!r} (allowed: 0 to 64, or 'auto')",
+            "writers",
+            repr(writers),
+            "0 to 64, or 'auto'",
         )
     t_start = time.perf_counter()
     root = Path(out_dir)
@@ -184,15 +203,21 @@ def generate(
                 jobs.append(protocol.protocol_job(params, tunings[r["patient_id"]]["speed"], changes, shifts))
             else:
                 jobs.append(protocol.program_job(params, r["speed_rpm"], changes, shifts))
-        for i, res, err in stream(jobs, threads, bar):
-            r = todo[i]
-            if res is None:
-                report.failed[r["run_id"]] = str(err)
-                continue
-            attrs = _attrs(r, protocol, res, tunings.get(r["patient_id"]))
-            write_run(run_path(root, r["run_id"]), attrs, res)
-            written[r["run_id"]] = run_summary(attrs, res)
-            report.ran += 1
+        writer = RunWriter(auto_writers(len(jobs), threads) if writers == "auto" else int(writers))
+        try:
+            for i, res, err in stream(jobs, threads, bar):
+                r = todo[i]
+                if res is None:
+                    report.failed[r["run_id"]] = str(err)
+                    continue
+                attrs = _attrs(r, protocol, res, tunings.get(r["patient_id"]))
+                writer.submit(run_path(root, r["run_id"]), run_payload(attrs, res))
+                written[r["run_id"]] = run_summary(attrs, res)
+                report.ran += 1
+            writer.finish()
+        except BaseException:
+            writer.abort()
+            raise
     finally:
         if bar is not None:
             bar.close()
@@ -201,6 +226,58 @@ def generate(
     write_parquet(root / "beats.parquet", beats_t)
     report.seconds = time.perf_counter() - t_start
     return report
+
+
+#: `auto_writers` uses writer processes from this many runs on (below, their start costs more).
+WRITER_MIN_RUNS = 200
+
+
+def auto_writers(runs: int, threads: int | None = None) -> int:
+    """Writer processes for `runs` run files beside a Rust pool of `threads` threads (None or 0:
+    every core): one per thread (at most 4) from `WRITER_MIN_RUNS` runs on and with two threads or
+    more, else 0 (written by this process).
+
+    Writing a run file (h5py, gzip) costs about half as much CPU time as simulating the run (34 ms
+    against 55-60 ms on the 2-core development machine), so one writing thread is the bottleneck:
+    the Rust pool finishes first and a core idles while the writes go on. 480 runs there took 31.7 s
+    written by this process and 13.3 s with no files written."""
+    cores = threads or os.cpu_count() or 1
+    return min(cores, 4) if cores >= 2 and runs >= WRITER_MIN_RUNS else 0
+
+
+class RunWriter:
+    """Writes run files (`dataset.write_run_payload`) in this process (`workers` 0) or in `workers`
+    processes (`lvadcore.workers`) with at most 2 x `workers` payloads in flight, so memory stays
+    bounded when the simulations outpace the writes. A failed write is raised by the `submit` or
+    `finish` after it; `abort` stops the writers at once (a file they had not finished stays
+    unwritten: files are written atomically, and the next generation removes their temporaries)."""
+
+    def __init__(self, workers: int) -> None:
+        self.workers = workers
+        self._pool = lvadcore.workers.pool(workers) if workers > 0 else None
+        self._inflight: deque[Future[None]] = deque()
+
+    def submit(self, path: Path, payload: dict[str, Any]) -> None:
+        if self._pool is None:
+            write_run_payload(path, payload)
+            return
+        while len(self._inflight) >= 2 * self.workers:
+            self._inflight.popleft().result()
+        self._inflight.append(self._pool.submit(write_run_payload, path, payload))
+
+    def finish(self) -> None:
+        """Wait for every submitted file; raise the first failed write."""
+        while self._inflight:
+            self._inflight.popleft().result()
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
+    def abort(self) -> None:
+        if self._pool is not None:
+            lvadcore.workers.stop(self._pool)
+            self._pool = None
+        self._inflight.clear()
 
 
 def _attrs(
@@ -280,4 +357,4 @@ def fidelity(out_dir: str | Path) -> dict[str, Any]:
     return out
 
 
-__all__ = ["Report", "fidelity", "generate", "plan_runs"]
+__all__ = ["WRITER_MIN_RUNS", "Report", "RunWriter", "auto_writers", "fidelity", "generate", "plan_runs"]

@@ -349,6 +349,7 @@ def _train_data(cfg: Config, root: Path, sdir: Path, progress: bool) -> dict[str
         progress=progress,
         interpretation=interp,
         command=["lvadcore", "reproduce", "stage train_data"],
+        writers="auto",
     )
     fid = fidelity(sdir / "data")
     return {

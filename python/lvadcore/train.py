@@ -22,9 +22,7 @@ import dataclasses
 import hashlib
 import json
 import math
-import os
 import shutil
-import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -35,6 +33,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+import lvadcore.workers
 from lvadcore._spec import check_choice
 from lvadcore.errors import FormatError, InvalidValueError, LvadError
 from lvadcore.metrics import agreement, table
@@ -518,18 +517,14 @@ def _train_folds_parallel(
     already running have finished and been saved. An interruption of this process (Ctrl-C, or
     SIGTERM under the CLI, see `cli.exit_on_sigterm`) terminates the workers at once and removes the
     temporary file; a worker whose parent dies by any means (SIGKILL too) exits within a second
-    (`_watch_parent`) instead of training on unseen."""
-    import multiprocessing
+    (`lvadcore.workers`) instead of training on unseen."""
     import tempfile
-    from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+    from concurrent.futures import FIRST_COMPLETED, Future, wait
 
     with tempfile.TemporaryDirectory(prefix="lvadcore-cv-") as tmp:
         xpath = Path(tmp) / "x.npy"
         np.save(xpath, np.ascontiguousarray(windows.x, dtype=np.float32))
-        ctx = multiprocessing.get_context("spawn")
-        pool = ProcessPoolExecutor(
-            max_workers=workers, mp_context=ctx, initializer=_watch_parent, initargs=(os.getpid(),)
-        )
+        pool = lvadcore.workers.pool(workers)
         with pool:
             futures: dict[Future[tuple[NDArray[np.float64], float]], int] = {
                 pool.submit(
@@ -560,32 +555,10 @@ def _train_folds_parallel(
                             continue
                         finish(i, est, secs, True)
             except (KeyboardInterrupt, SystemExit):  # interrupted: stop the workers now
-                _stop_workers(pool)
+                lvadcore.workers.stop(pool)
                 raise
             if error is not None:
                 raise error
-
-
-def _watch_parent(parent: int) -> None:
-    """Fold-worker initialiser: exit as soon as the process that started this one is gone."""
-
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(0.5)
-        os._exit(1)
-
-    threading.Thread(target=watch, name="lvadcore-parent-watch", daemon=True).start()
-
-
-def _stop_workers(pool: Any) -> None:
-    """Cancel what has not started and terminate the running fold workers (their folds are lost;
-    folds already saved for resuming stay). The processes are taken before `shutdown`, which drops
-    the pool's reference to them: terminated afterwards, none would be found, and the interpreter's
-    exit would wait for the running folds to finish."""
-    procs = list((getattr(pool, "_processes", None) or {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    for proc in procs:
-        proc.terminate()
 
 
 def _fold_task(

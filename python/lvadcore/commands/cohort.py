@@ -108,6 +108,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--out", required=True, metavar="DIR", help="dataset directory (created; resumed if present)"
     )
     g.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
+    g.add_argument(
+        "--writers",
+        type=_writers,
+        default="auto",
+        metavar="N|auto",
+        help="processes writing the run files beside the simulation (0: this one; default auto: one "
+        "per thread from 200 runs on, at most 4)",
+    )
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g.add_argument(
         "--figures",
@@ -167,6 +175,7 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         interpretation=interp,
         command=sys.argv,
+        writers=args.writers,
     )
     fig = fidelity(args.out)
     _print(report, fig, protocol.t_pump_on)
@@ -202,3 +211,15 @@ def _print(r: Report, fig: dict[str, Any], t_pump_on: float) -> None:
     print(f"failed runs: {fig['runs_failed']}; failed patients: {fig['failed_patients'] or 'none'}")
     for pid, why in sorted(r.invalid_patients.items()):
         print(f"  invalid patient {pid}: {why}")
+
+
+def _writers(value: str) -> int | str:
+    if value == "auto":
+        return value
+    try:
+        n = int(value)
+    except ValueError:
+        n = -1
+    if not 0 <= n <= 64:
+        raise argparse.ArgumentTypeError(f"invalid value {value!r} (allowed: 0 to 64, or auto)")
+    return n
