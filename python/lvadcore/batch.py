@@ -11,6 +11,11 @@ from lvadcore import _core
 
 # How often the main thread looks for finished jobs while Rust runs them (GIL released).
 POLL_S = 0.02
+#: Results that may wait for the consumer before the Rust workers pause (`BatchRunner(backlog=)`):
+#: a consumer slower than the runs, one writing a file per run, then holds at most this many plus
+#: one per thread (3.5 MB each for a 120 s run), where without a limit a 2400-run cohort written by
+#: this process peaked at 10 GB.
+BACKLOG = 32
 
 
 def stream(
@@ -19,7 +24,7 @@ def stream(
     """`(index, result | None, error | None)` as jobs finish; `threads` None or 0 = every core."""
     if not jobs:
         return
-    runner = _core.BatchRunner(jobs, threads=threads or 0)  # type: ignore[arg-type]
+    runner = _core.BatchRunner(jobs, threads=threads or 0, backlog=BACKLOG)  # type: ignore[arg-type]
     try:
         seen = 0
         while seen < runner.total:
@@ -42,4 +47,4 @@ def stream(
         runner.join()
 
 
-__all__ = ["POLL_S", "stream"]
+__all__ = ["BACKLOG", "POLL_S", "stream"]

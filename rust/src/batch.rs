@@ -4,7 +4,8 @@
 //! running it alone (runs share nothing).
 
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Condvar, Mutex};
+use std::time::Duration;
 
 use rayon::prelude::*;
 
@@ -110,15 +111,68 @@ fn given_tuning(tuned: Option<f64>) -> Option<Tuning> {
 }
 
 /// Shared state of a running batch: finished results waiting to be collected, and counters.
+///
+/// With `backlog` > 0 a worker starts no job while `backlog` results wait to be collected, so a
+/// consumer slower than the simulations (one writing files) holds at most `backlog` + threads
+/// results in memory instead of all of them (a 120 s run's channels are 3.5 MB). A consumer takes
+/// results with `take` (which lets waiting workers go on); `cancel` also releases them.
 #[derive(Default)]
 pub struct BatchState {
     pub finished: Mutex<Vec<(usize, Result<JobOutput>)>>,
     pub done: AtomicUsize,
     pub cancel: AtomicBool,
+    /// Most results waiting before workers pause (0: no limit).
+    pub backlog: usize,
+    room: Condvar,
+}
+
+impl BatchState {
+    /// A state whose workers pause while `backlog` results wait (0: never).
+    #[must_use]
+    pub fn with_backlog(backlog: usize) -> Self {
+        BatchState {
+            backlog,
+            ..BatchState::default()
+        }
+    }
+
+    /// The results finished since the last call (and room for the workers).
+    pub fn take(&self) -> Vec<(usize, Result<JobOutput>)> {
+        let items = match self.finished.lock() {
+            Ok(mut f) => std::mem::take(&mut *f),
+            Err(p) => std::mem::take(&mut *p.into_inner()),
+        };
+        self.room.notify_all();
+        items
+    }
+
+    /// Stop starting new jobs (running ones finish) and release the workers waiting for room.
+    pub fn cancel(&self) {
+        self.cancel.store(true, Ordering::Relaxed);
+        self.room.notify_all();
+    }
+
+    /// Block while the backlog is full (returns at once without a limit or once cancelled).
+    fn wait_for_room(&self) {
+        if self.backlog == 0 {
+            return;
+        }
+        let Ok(mut f) = self.finished.lock() else {
+            return;
+        };
+        while f.len() >= self.backlog && !self.cancel.load(Ordering::Relaxed) {
+            // The timeout only guards against a missed wake-up; `take` and `cancel` notify.
+            f = match self.room.wait_timeout(f, Duration::from_millis(100)) {
+                Ok((g, _)) => g,
+                Err(_) => return,
+            };
+        }
+    }
 }
 
 /// Run `jobs` on `threads` worker threads (0 = rayon's default), pushing each result into `state`
-/// as soon as it is ready. A panic inside a job is caught and reported as that job's error.
+/// as soon as it is ready (see `BatchState` for the backlog limit). A panic inside a job is caught
+/// and reported as that job's error.
 pub fn run_batch(jobs: &[Job], threads: usize, state: &Arc<BatchState>) -> Result<()> {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
@@ -129,6 +183,7 @@ pub fn run_batch(jobs: &[Job], threads: usize, state: &Arc<BatchState>) -> Resul
         })?;
     pool.install(|| {
         jobs.par_iter().enumerate().for_each(|(i, job)| {
+            state.wait_for_room();
             if state.cancel.load(Ordering::Relaxed) {
                 return;
             }

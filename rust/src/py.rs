@@ -675,16 +675,18 @@ struct BatchRunner {
 
 #[pymethods]
 impl BatchRunner {
+    /// `backlog` > 0: workers pause while that many results wait for `poll` (bounded memory
+    /// when the consumer is slower than the runs); 0: no limit.
     #[new]
-    #[pyo3(signature = (jobs, threads=0))]
-    fn new(jobs: &Bound<'_, PyList>, threads: usize) -> PyResult<Self> {
+    #[pyo3(signature = (jobs, threads=0, backlog=0))]
+    fn new(jobs: &Bound<'_, PyList>, threads: usize, backlog: usize) -> PyResult<Self> {
         let mut cache = ModelCache::new();
         let parsed: Vec<Job> = jobs
             .iter()
             .map(|j| job_from_dict(j.downcast::<PyDict>()?, &mut cache))
             .collect::<PyResult<_>>()?;
         let total = parsed.len();
-        let state = Arc::new(BatchState::default());
+        let state = Arc::new(BatchState::with_backlog(backlog));
         let st = Arc::clone(&state);
         let handle = std::thread::Builder::new()
             .name("lvadcore-batch".into())
@@ -711,15 +713,12 @@ impl BatchRunner {
 
     /// Stop starting new jobs (running ones finish).
     fn cancel(&self) {
-        self.state.cancel.store(true, Ordering::Relaxed);
+        self.state.cancel();
     }
 
     /// Finished results since the last call: a list of `(index, result_dict | None, error | None)`.
     fn poll<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyList>> {
-        let items: Vec<(usize, crate::Result<JobOutput>)> = match self.state.finished.lock() {
-            Ok(mut f) => std::mem::take(&mut *f),
-            Err(_) => return Err(PyRuntimeError::new_err("batch state poisoned")),
-        };
+        let items: Vec<(usize, crate::Result<JobOutput>)> = self.state.take();
         let out = PyList::empty(py);
         for (i, r) in items {
             let t = match r {
