@@ -140,7 +140,7 @@ def write_run(path: Path, attrs: Mapping[str, Any], result: Mapping[str, Any]) -
 
     The file follows the netCDF-4 conventions (HDF5 dimension scales with `_Netcdf4Dimid`, the
     `_NCProperties` attribute) and is written with h5py directly: h5netcdf's writer costs ~4 ms per
-    variable here (it rescans the group on each create), more than the 23 beat columns can afford at
+    variable here (it rescans the group on each create), more than the 18 beat columns can afford at
     thousands of runs. h5netcdf and xarray read the files (tests/test_dataset.py checks both).
     """
     write_run_payload(path, run_payload(attrs, result))

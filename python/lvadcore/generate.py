@@ -239,8 +239,8 @@ def auto_writers(runs: int, threads: int | None = None) -> int:
 
     Writing a run file (h5py, gzip) costs about half as much CPU time as simulating the run (34 ms
     against 55-60 ms on the 2-core development machine), so one writing thread is the bottleneck:
-    the Rust pool finishes first and a core idles while the writes go on. 480 runs there took 31.7 s
-    written by this process and 13.3 s with no files written."""
+    the Rust pool finishes first and a core idles while the writes go on. The 2400-run training set
+    took 294-368 s written by this process and 140-172 s with two writers there (docs/benchmarks.md)."""
     cores = threads or os.cpu_count() or 1
     return min(cores, 4) if cores >= 2 and runs >= WRITER_MIN_RUNS else 0
 

@@ -524,8 +524,7 @@ def _train_folds_parallel(
     with tempfile.TemporaryDirectory(prefix="lvadcore-cv-") as tmp:
         xpath = Path(tmp) / "x.npy"
         np.save(xpath, np.ascontiguousarray(windows.x, dtype=np.float32))
-        pool = lvadcore.workers.pool(workers)
-        with pool:
+        with lvadcore.workers.pool(workers) as pool:
             futures: dict[Future[tuple[NDArray[np.float64], float]], int] = {
                 pool.submit(
                     _fold_task,

@@ -23,7 +23,8 @@ fn job(speed: f64) -> Job {
     }
 }
 
-fn mean_flow(out: &JobOutput) -> f64 {
+/// The sum of the first channel: a bit-exact fingerprint of a run.
+fn channel0_sum(out: &JobOutput) -> f64 {
     match out {
         JobOutput::Sim(s) => s.channels[0].iter().sum::<f64>(),
         _ => panic!("not a simulation"),
@@ -67,7 +68,10 @@ fn backlog_bounds_waiting_results_and_loses_none() {
     got.sort_by_key(|(i, _)| *i);
     for ((i, a), (_, b)) in got.iter().zip(&reference) {
         let (a, b) = (a.as_ref().unwrap(), b.as_ref().unwrap());
-        assert!(mean_flow(a).to_bits() == mean_flow(b).to_bits(), "job {i}");
+        assert!(
+            channel0_sum(a).to_bits() == channel0_sum(b).to_bits(),
+            "job {i}"
+        );
     }
 }
 
