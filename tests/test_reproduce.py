@@ -6,6 +6,7 @@ import json
 import math
 import re
 import shutil
+import time
 from pathlib import Path
 from typing import Any
 
@@ -78,6 +79,15 @@ def test_report_and_results(study: tuple[Path, dict[str, dict[str, Any]]]) -> No
     assert (out / "model.safetensors").is_file()
     log = (out / "reproduce.log").read_text(encoding="utf-8")
     assert all(f"stage {s:<10} done in" in log for s in reproduce.STAGES)
+    # The host probe is timed before every stage and at the end, and kept with the stage times.
+    probes = [float(v) for v in re.findall(r"host probe (?:now )?([0-9.]+) ms", log)]
+    assert len(probes) == len(reproduce.STAGES) + 1 and all(0.0 < v < 10_000.0 for v in probes)
+    # results.json is written by the report stage, so it holds every stage before it.
+    before_report = reproduce.STAGES[:-1]
+    assert [doc["stages"][s]["host_probe_ms"] for s in before_report] == pytest.approx(
+        probes[: len(before_report)], abs=0.051
+    )
+    assert "| host probe (ms) |" in md and "Host probe: the median time" in page
 
 
 def test_rerun_skips_and_a_controller_change_reruns_only_what_depends_on_it(
@@ -242,6 +252,28 @@ def test_packaged_model_tables_are_current() -> None:
         "run python scripts/sync_model_tables.py"
     )
     assert model_tables(PACKAGED_TABLES.read_text(encoding="utf-8")) == doc
+
+
+def test_host_probe_times_the_fixed_simulation(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The probe is the median of its repeats (robust to one slow repeat) of exactly the documented
+    workload: the default patient, 2600 rpm, 120 s."""
+    import importlib
+
+    sim_module = importlib.import_module("lvadcore.simulate")  # the attribute is the function
+
+    calls: list[tuple[str, float, float]] = []
+    delays = iter([0.004, 0.050, 0.002])
+
+    def fake(patient: Any, speed: float, duration: float) -> None:
+        calls.append((patient.preset, speed, duration))
+        end = time.perf_counter() + next(delays)
+        while time.perf_counter() < end:
+            pass
+
+    monkeypatch.setattr(sim_module, "simulate", fake)
+    ms = reproduce.host_probe(3)
+    assert calls == [("default", 2600.0, 120.0)] * 3
+    assert 4.0 <= ms < 20.0
 
 
 def test_cpu_accounting_reads_proc_stat(tmp_path: Path) -> None:

@@ -12,7 +12,7 @@ it reads (`DEPENDS`), the fingerprints of the stages it reads from and the lvadc
 skips a stage whose last run finished with the same fingerprint; a changed fingerprint clears the
 stage's directory and reruns it, and with it everything downstream. `threads` and `cv_workers` are
 in no fingerprint (the results depend on them only through float rounding). The log, with each
-stage's run time, is DIR/reproduce.log.
+stage's run time, the CPU share the host stole and a host probe (`host_probe`), is DIR/reproduce.log.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import json
 import logging
 import os
 import shutil
+import statistics
 import sys
 import time
 from collections.abc import Callable, Mapping
@@ -60,6 +61,9 @@ DEPENDS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
 #: Bumped when a stage's outputs change meaning, so old directories are not reused.
 STAGE_FORMAT = 1
 N_EXAMPLE_WINDOWS = 6
+#: The host probe timed before every stage and at the end (`host_probe`): a 120 s simulation of the
+#: default patient at 2600 rpm, this many times.
+HOST_PROBE_REPEATS = 5
 
 
 # ------------------------------------------------------------------ library objects from the config
@@ -231,6 +235,26 @@ def _cpu_note(share: dict[str, float] | None) -> str:
     return f" (CPU busy {share['busy_pct']:.0f} %, stolen by the host {share['steal_pct']:.0f} %)"
 
 
+def host_probe(repeats: int = HOST_PROBE_REPEATS) -> float:
+    """Median wall time (ms) of a fixed single-threaded workload: a 120 s simulation of the default
+    patient at 2600 rpm in the Rust core (benchmarks/simulate.py's first case), `repeats` times.
+
+    Logged before every stage and at the end of `run`, it makes stage times comparable across runs on
+    a shared machine, where the same deterministic stage can take 1.5-2x longer an hour later with as
+    little as 4 % of the CPU stolen. It is a proxy: a slower host lengthens it less than it lengthens
+    torch training (README, Reproduce the paper)."""
+    from lvadcore.patient import Patient
+    from lvadcore.simulate import simulate
+
+    patient = Patient.from_preset("default")
+    times = []
+    for _ in range(max(1, repeats)):
+        t0 = time.perf_counter()
+        simulate(patient, 2600.0, 120.0)
+        times.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(times)
+
+
 def _now() -> str:
     return datetime.now(UTC).isoformat(timespec="seconds")
 
@@ -297,8 +321,14 @@ def run(
             "lvadcore_version": __version__,
             "started": _now(),
         }
+        record["host_probe_ms"] = host_probe()
         _write_json(sdir / "stage.json", record)
-        log.info("stage %-10s running (fingerprint %s)", stage, fp[:12])
+        log.info(
+            "stage %-10s running (fingerprint %s; host probe %.1f ms)",
+            stage,
+            fp[:12],
+            record["host_probe_ms"],
+        )
         t0, cpu0 = time.perf_counter(), cpu_times()
         info = (
             fns[stage](cfg, root, sdir, progress)
@@ -312,11 +342,13 @@ def run(
         record["skipped"] = False
         records[stage] = record
     ran = [s for s in STAGES if not records[s]["skipped"]]
+    seconds, share = time.perf_counter() - t_all, cpu_share(cpu_all, cpu_times())
     log.info(
-        "finished in %.1f s%s (ran: %s); report %s",
-        time.perf_counter() - t_all,
-        _cpu_note(cpu_share(cpu_all, cpu_times())),
+        "finished in %.1f s%s (ran: %s; host probe now %.1f ms); report %s",
+        seconds,
+        _cpu_note(share),
         ", ".join(ran) or "none",
+        host_probe(),
         (root / "report.html").resolve(),
     )
     return records
@@ -521,6 +553,7 @@ __all__ = [
     "cpu_share",
     "cpu_times",
     "fingerprint",
+    "host_probe",
     "interpretation",
     "network",
     "read_stage",

@@ -323,6 +323,7 @@ def _stage_rows(records: dict[str, dict[str, Any]]) -> list[list[str]]:
             "skipped (unchanged)" if r.get("skipped") else "ran",
             f"{float(r['seconds']):.1f}",
             str(r.get("finished", "")),
+            f"{float(r['host_probe_ms']):.1f}" if "host_probe_ms" in r else "",
             str(r["fingerprint"])[:12],
         ]
         for s, r in records.items()
@@ -424,7 +425,18 @@ def blocks(
     v = versions()
     b += [
         ("h2", "Run"),
-        ("table", (["stage", "this run", "seconds", "finished (UTC)", "fingerprint"], _stage_rows(records))),
+        (
+            "p",
+            "Host probe: the median time of a 120 s simulation of the default patient at 2600 rpm, "
+            "timed before each stage. On a shared machine it tells whether a slow stage met a slow host.",
+        ),
+        (
+            "table",
+            (
+                ["stage", "this run", "seconds", "finished (UTC)", "host probe (ms)", "fingerprint"],
+                _stage_rows(records),
+            ),
+        ),
         ("table", (["item", "value"], [[k, val] for k, val in v.items()])),
         ("h2", "Configuration"),
         ("pre", config_toml),
@@ -536,7 +548,12 @@ def write(cfg: Any, root: Path, records: dict[str, dict[str, Any]], sdir: Path) 
     (root / "report.md").write_text(to_markdown(bs, rel), encoding="utf-8")
     (root / "report.html").write_text(to_html(bs), encoding="utf-8")
     stages = {
-        s: {"seconds": r["seconds"], "skipped": r.get("skipped", False), "fingerprint": r["fingerprint"]}
+        s: {
+            "seconds": r["seconds"],
+            "skipped": r.get("skipped", False),
+            "fingerprint": r["fingerprint"],
+            "host_probe_ms": r.get("host_probe_ms"),
+        }
         for s, r in records.items()
     }
     doc = _plain(
