@@ -297,3 +297,75 @@ def test_cpu_accounting_reads_proc_stat(tmp_path: Path) -> None:
     (tmp_path / "nan").write_text("cpu  a b c d e f g h\n")
     assert cpu_times(tmp_path / "nan") is None
     assert cpu_share(None, tb) is None and cpu_share(tb, ta) is None and _cpu_note(None) == ""
+
+
+def _error_breakdown_script() -> Any:
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "cv_error_breakdown.py"
+    spec = importlib.util.spec_from_file_location("cv_error_breakdown", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_group_mean_share_by_hand() -> None:
+    """A constant error per group is removed entirely; otherwise the share is 1 - MSE left / MSE."""
+    import numpy as np
+
+    share = _error_breakdown_script().group_mean_share
+    assert share(np.array([1.0, 1.0, 3.0, 3.0]), np.array([0, 0, 1, 1])) == {
+        "groups": 2,
+        "rms_left": 0.0,
+        "share_removed": 1.0,
+    }
+    # group means 0 and 3, left [1, -1, -1, 1]: MSE left 1 of (1 + 1 + 4 + 16) / 4 = 5.5
+    got = share(np.array([1.0, -1.0, 2.0, 4.0]), np.array([[5, 0], [5, 0], [5, 1], [5, 1]]))
+    assert got["groups"] == 2 and got["rms_left"] == pytest.approx(1.0)
+    assert got["share_removed"] == pytest.approx(1.0 - 1.0 / 5.5)
+
+
+def test_cv_error_breakdown_partitions_the_out_of_fold_error(
+    study: tuple[Path, dict[str, dict[str, Any]]], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """scripts/cv_error_breakdown.py on a finished run: the phases and the preload bands each split the
+    windows and the squared error without overlap, the pooled RMSE is that of predictions.npz, and
+    predictions that do not match the windows are refused."""
+    import numpy as np
+
+    mod = _error_breakdown_script()
+    out, _ = study
+    doc = mod.breakdown(out, transient_s=4.0)
+    with np.load(out / "cv" / "predictions.npz") as f:
+        d = f["predicted"].astype(np.float64) - f["measured"].astype(np.float64)
+    assert doc["windows"] == d.size and doc["folds"] == 2
+    assert doc["all"]["rmse"] == pytest.approx(float(np.sqrt(np.mean(d**2))))
+    for part in ("phase", "label_band"):
+        rows = doc[part].values()
+        assert sum(v["n"] for v in rows) == d.size
+        assert sum(v["share_sq_error"] for v in rows if v["n"]) == pytest.approx(1.0)
+    assert all(doc["phase"][k]["n"] > 0 for k in ("pump-on transient", "steady", "scenario"))
+    per_scenario = doc["scenario_phase"]
+    assert set(per_scenario) == {"falling_svr", "postural"}
+    assert sum(v["n"] for rows in per_scenario.values() for v in rows.values()) == d.size
+    assert doc["group_means"]["run"]["groups"] == 3 * 2 * 2
+    assert (
+        0.0
+        <= doc["group_means"]["patient"]["share_removed"]
+        <= doc["group_means"]["run"]["share_removed"]
+        <= 1.0
+    )
+
+    assert mod.main([str(out), "--transient", "4", "--json", str(tmp_path / "b.json")]) == 0
+    printed = capsys.readouterr().out
+    assert "scenario falling_svr" in printed and "RMS left" in printed
+    assert json.loads((tmp_path / "b.json").read_text())["all"]["n"] == d.size
+
+    bad = tmp_path / "bad"
+    shutil.copytree(out, bad)
+    with np.load(bad / "cv" / "predictions.npz") as f:
+        cut = {k: f[k][:-1] for k in f.files}
+    np.savez_compressed(bad / "cv" / "predictions.npz", **cut)
+    with pytest.raises(ValueError, match="does not match the windows"):
+        mod.breakdown(bad)
