@@ -369,3 +369,50 @@ def test_cv_error_breakdown_partitions_the_out_of_fold_error(
     np.savez_compressed(bad / "cv" / "predictions.npz", **cut)
     with pytest.raises(ValueError, match="does not match the windows"):
         mod.breakdown(bad)
+
+
+def test_input_channel_study_runs_on_a_finished_study(
+    study: tuple[Path, dict[str, dict[str, Any]]], tmp_path: Path
+) -> None:
+    """scripts/input_channel_study.py: the second channel is cut from the run files at the flow
+    windows' own samples (rebuilding the flow itself gives the windows back exactly), each variant
+    reports finite figures per phase, and a channel outside the list is refused."""
+    import importlib.util
+
+    import numpy as np
+
+    from lvadcore.windows import load_cohort
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "input_channel_study.py"
+    spec = importlib.util.spec_from_file_location("input_channel_study", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out, _ = study
+    cfg = load(out / "config.toml")
+    data = out / "train_data" / "data"
+    w = load_cohort(data, reproduce.window_settings(cfg))
+    assert np.array_equal(mod.extra_channel(data, w, "q_p", 200.0), w.x)
+    p_ao = mod.extra_channel(data, w, "p_ao", 200.0)
+    assert p_ao.shape == w.x.shape and 40.0 < float(p_ao.mean()) < 150.0
+    doc_path = tmp_path / "study.json"
+    argv = [
+        str(out),
+        "--iterations",
+        "2",
+        "--channels",
+        "flow",
+        "flow+p_ao",
+        "--workers",
+        "0",
+        "--transient",
+        "4",
+    ]
+    assert mod.main([*argv, "--json", str(doc_path)]) == 0
+    doc = json.loads(doc_path.read_text())
+    assert set(doc["variants"]) == {"flow", "flow+p_ao"}
+    for v in doc["variants"].values():
+        assert all(_finite(v[k]["rmse"]) for k in ("all", "pump-on transient", "steady", "scenario"))
+        assert v["all"]["n"] == sum(v[k]["n"] for k in ("pump-on transient", "steady", "scenario"))
+    with pytest.raises(SystemExit):
+        mod.main([str(out), "--channels", "flow+p_lv"])
