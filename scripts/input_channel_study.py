@@ -101,7 +101,7 @@ def _train(job: dict[str, Any]) -> dict[str, Any]:
         with torch.autocast("cpu", dtype=torch.bfloat16):
             out = model.forward_normalised(xs[idx])
         loss = torch.nn.functional.mse_loss(out.float(), y_norm[idx])
-        loss.backward()
+        loss.backward()  # type: ignore[no-untyped-call]
         opt.step()
     seconds = time.perf_counter() - t0
     model.eval()
