@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from lvadcore.metrics import agreement
 from lvadcore.reproduce import window_settings
 from lvadcore.reproduce_config import load
 from lvadcore.windows import load_cohort
@@ -37,17 +38,34 @@ LABEL_BANDS = (
 )
 
 
+def phase_masks(
+    t_peak: NDArray[Any], protocol: dict[str, Any], transient_s: float
+) -> dict[str, NDArray[np.bool_]]:
+    """The protocol phases of windows whose flow peaks are at `t_peak` s: the first `transient_s` s
+    after `t_pump_on`, the rest of the time before `t_scenario`, and the time from `t_scenario` on."""
+    t = np.asarray(t_peak, dtype=np.float64)
+    on, scenario = protocol["t_pump_on"], protocol["t_scenario"]
+    return {
+        "pump-on transient": (t >= on) & (t < on + transient_s),
+        "steady": (t >= on + transient_s) & (t < scenario),
+        "scenario": t >= scenario,
+    }
+
+
 def _stats(est: NDArray[np.float64], meas: NDArray[np.float64], total_sq: float) -> dict[str, float]:
-    d = est - meas
-    n = int(d.size)
+    """`metrics.agreement`'s R, RMSE and bias (NaN below two windows), with the label's mean and SD
+    and the share of all the squared error."""
+    nan = float("nan")
+    n = int(est.size)
+    fig = agreement(est, meas) if n >= 2 else {"r": nan, "rmse": nan, "bias": nan}
     return {
         "n": n,
-        "rmse": float(np.sqrt(np.mean(d**2))) if n else float("nan"),
-        "bias": float(np.mean(d)) if n else float("nan"),
-        "r": float(np.corrcoef(est, meas)[0, 1]) if n > 2 else float("nan"),
-        "label_mean": float(np.mean(meas)) if n else float("nan"),
-        "label_sd": float(np.std(meas)) if n else float("nan"),
-        "share_sq_error": float(np.sum(d**2) / total_sq) if total_sq > 0 else float("nan"),
+        "rmse": fig["rmse"],
+        "bias": fig["bias"],
+        "r": fig["r"],
+        "label_mean": float(np.mean(meas)) if n else nan,
+        "label_sd": float(np.std(meas)) if n else nan,
+        "share_sq_error": float(np.sum((est - meas) ** 2) / total_sq) if total_sq > 0 else nan,
     }
 
 
@@ -78,15 +96,13 @@ def breakdown(out: str | Path, transient_s: float = 15.0) -> dict[str, Any]:
             f"{root / 'cv' / 'predictions.npz'} does not match the windows of {root / 'train_data' / 'data'} "
             "(an unfinished CV stage keeps only its finished folds)"
         )
-    p = cfg["protocol"]
-    t = w.t_peak.astype(np.float64)
-    phases = {
-        "pump-on transient": (t >= p["t_pump_on"]) & (t < p["t_pump_on"] + transient_s),
-        "steady": (t >= p["t_pump_on"] + transient_s) & (t < p["t_scenario"]),
-        "scenario": t >= p["t_scenario"],
-    }
+    phases = phase_masks(w.t_peak, cfg["protocol"], transient_s)
     residual = est - meas
     total_sq = float(np.sum(residual**2))
+
+    def stats(mask: NDArray[np.bool_]) -> dict[str, float]:
+        return _stats(est[mask], meas[mask], total_sq)
+
     scenarios = sorted(str(s) for s in np.unique(w.scenario))
     doc: dict[str, Any] = {
         "dir": str(root),
@@ -94,23 +110,12 @@ def breakdown(out: str | Path, transient_s: float = 15.0) -> dict[str, Any]:
         "folds": int(np.unique(fold).size),
         "transient_s": transient_s,
         "all": _stats(est, meas, total_sq),
-        "phase": {k: _stats(est[m], meas[m], total_sq) for k, m in phases.items()},
+        "phase": {k: stats(m) for k, m in phases.items()},
         "scenario_phase": {
-            s: {
-                k: _stats(est[m & (w.scenario == s)], meas[m & (w.scenario == s)], total_sq)
-                for k, m in phases.items()
-            }
-            for s in scenarios
+            s: {k: stats(m & (w.scenario == s)) for k, m in phases.items()} for s in scenarios
         },
-        "label_band": {
-            f"{lo:g}..{hi:g}": _stats(
-                est[(meas >= lo) & (meas < hi)], meas[(meas >= lo) & (meas < hi)], total_sq
-            )
-            for lo, hi in LABEL_BANDS
-        },
-        "speed": {
-            f"{s:g}": _stats(est[w.speed == s], meas[w.speed == s], total_sq) for s in np.unique(w.speed)
-        },
+        "label_band": {f"{lo:g}..{hi:g}": stats((meas >= lo) & (meas < hi)) for lo, hi in LABEL_BANDS},
+        "speed": {f"{s:g}": stats(w.speed == s) for s in np.unique(w.speed)},
         "group_means": {
             "patient": group_mean_share(residual, w.patient_id),
             "patient x scenario": group_mean_share(

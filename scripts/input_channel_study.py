@@ -42,6 +42,10 @@ from lvadcore.reproduce import window_settings
 from lvadcore.reproduce_config import load
 from lvadcore.windows import Windows, load_cohort
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+# The sibling script, so that both split the protocol phases the same way.
+from cv_error_breakdown import phase_masks
+
 EXTRA = ("p_ao", "speed", "p_la")
 
 
@@ -176,13 +180,9 @@ def main(argv: list[str] | None = None) -> int:
     else:
         with ProcessPoolExecutor(args.workers) as pool:
             results = list(pool.map(_train, jobs))
-    p = cfg["protocol"]
-    t = w.t_peak[va].astype(np.float64)
     phases = {
-        "all": np.ones(t.shape, bool),
-        "pump-on transient": t < p["t_pump_on"] + args.transient,
-        "steady": (t >= p["t_pump_on"] + args.transient) & (t < p["t_scenario"]),
-        "scenario": t >= p["t_scenario"],
+        "all": np.ones(int(va.sum()), bool),
+        **phase_masks(w.t_peak[va], cfg["protocol"], args.transient),
     }
     y = w.y[va].astype(np.float64)
     scen = w.scenario[va]

@@ -114,6 +114,12 @@ def _check_speeds(speeds: Sequence[float] | None, protocol: Protocol) -> None:
             )
 
 
+#: `auto_writers` uses writer processes from this many runs on (below, their start costs more).
+WRITER_MIN_RUNS = 200
+#: Most writer processes `generate` (and `lvadcore cohort --writers`) accepts.
+MAX_WRITERS = 64
+
+
 def generate(
     cohort: Cohort,
     scenarios: Sequence[Scenario],
@@ -144,13 +150,15 @@ def generate(
             f"invalid value for 'threads': {threads!r} (allowed: >= 0)", "threads", repr(threads), ">= 0"
         )
     if writers != "auto" and (
-        isinstance(writers, bool) or not isinstance(writers, int | np.integer) or not 0 <= writers <= 64
+        isinstance(writers, bool)
+        or not isinstance(writers, int | np.integer)
+        or not 0 <= writers <= MAX_WRITERS
     ):
         raise InvalidValueError(
-            f"invalid value for 'writers': {writers!r} (allowed: 0 to 64, or 'auto')",
+            f"invalid value for 'writers': {writers!r} (allowed: 0 to {MAX_WRITERS}, or 'auto')",
             "writers",
             repr(writers),
-            "0 to 64, or 'auto'",
+            f"0 to {MAX_WRITERS}, or 'auto'",
         )
     t_start = time.perf_counter()
     root = Path(out_dir)
@@ -226,10 +234,6 @@ def generate(
     write_parquet(root / "beats.parquet", beats_t)
     report.seconds = time.perf_counter() - t_start
     return report
-
-
-#: `auto_writers` uses writer processes from this many runs on (below, their start costs more).
-WRITER_MIN_RUNS = 200
 
 
 def auto_writers(runs: int, threads: int | None = None) -> int:
@@ -357,4 +361,13 @@ def fidelity(out_dir: str | Path) -> dict[str, Any]:
     return out
 
 
-__all__ = ["WRITER_MIN_RUNS", "Report", "RunWriter", "auto_writers", "fidelity", "generate", "plan_runs"]
+__all__ = [
+    "MAX_WRITERS",
+    "WRITER_MIN_RUNS",
+    "Report",
+    "RunWriter",
+    "auto_writers",
+    "fidelity",
+    "generate",
+    "plan_runs",
+]

@@ -214,12 +214,14 @@ def _print(r: Report, fig: dict[str, Any], t_pump_on: float) -> None:
 
 
 def _writers(value: str) -> int | str:
+    from lvadcore.generate import MAX_WRITERS
+
     if value == "auto":
         return value
     try:
         n = int(value)
     except ValueError:
         n = -1
-    if not 0 <= n <= 64:
-        raise argparse.ArgumentTypeError(f"invalid value {value!r} (allowed: 0 to 64, or auto)")
+    if not 0 <= n <= MAX_WRITERS:
+        raise argparse.ArgumentTypeError(f"invalid value {value!r} (allowed: 0 to {MAX_WRITERS}, or auto)")
     return n
