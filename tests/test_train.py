@@ -26,6 +26,7 @@ from lvadcore.metrics import agreement  # noqa: E402
 from lvadcore.train import (  # noqa: E402
     TrainConfig,
     cross_validate,
+    distinct_rows,
     fit,
     fold_model_paths,
     make_folds,
@@ -99,6 +100,58 @@ def test_same_seed_same_weights(cohort: Windows) -> None:
     c = fit(cohort.x, cohort.y, config=TrainConfig(iterations=4, batch_size=32, seed=6, threads=2)).model
     assert state_digest(a) == state_digest(b)
     assert state_digest(a) != state_digest(c)
+
+
+def test_distinct_rows_keeps_first_copies_in_order() -> None:
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((5, 600)).astype(np.float32)
+    y = np.arange(5, dtype=np.float32)
+    # rows 5, 6 copy rows 1 and 3; row 7 has row 0's window with another label; row 8 differs from
+    # row 2 in one sample.
+    x2 = np.concatenate([x, x[[1, 3]], x[[0]], x[[2]]])
+    x2[8, 17] += 1e-6
+    y2 = np.concatenate([y, y[[1, 3]], [9.0], y[[2]]]).astype(np.float32)
+    order = np.array([5, 0, 1, 2, 3, 4, 6, 7, 8])  # a copy first: the earlier index is the one kept
+    np.testing.assert_array_equal(distinct_rows(x2[order], y2[order]), [0, 1, 3, 4, 5, 7, 8])
+    assert distinct_rows(x, y).tolist() == [0, 1, 2, 3, 4]
+
+
+def test_dedupe_trains_on_the_distinct_windows(cohort: Windows) -> None:
+    """Doubling every window changes nothing with dedupe on (the same batches, the same weights)."""
+    cfg = TrainConfig(iterations=3, batch_size=32, seed=2, threads=2, dedupe=True)
+    once = fit(cohort.x, cohort.y, config=cfg).model
+    twice = fit(np.concatenate([cohort.x, cohort.x]), np.concatenate([cohort.y, cohort.y]), config=cfg).model
+    plain = fit(
+        np.concatenate([cohort.x, cohort.x]),
+        np.concatenate([cohort.y, cohort.y]),
+        config=replace(cfg, dedupe=False),
+    ).model
+    assert state_digest(once) == state_digest(twice)
+    assert state_digest(once) != state_digest(plain)
+
+
+def test_ema_returns_the_moving_average_of_the_iterates(cohort: Windows) -> None:
+    """ema = 0.5 over two Adam steps: 0.25 w0 + 0.25 w1 + 0.5 w2 of the plain run's iterates."""
+    from lvadcore.model import PreloadCnn
+
+    base = TrainConfig(iterations=1, batch_size=32, seed=4, threads=2)
+    torch.manual_seed(base.seed)
+    w0 = dict(PreloadCnn().named_parameters())
+    w1 = dict(fit(cohort.x, cohort.y, config=base).model.named_parameters())
+    w2 = dict(fit(cohort.x, cohort.y, config=replace(base, iterations=2)).model.named_parameters())
+    avg = fit(cohort.x, cohort.y, config=replace(base, iterations=2, ema=0.5, bn_recalibrate=2)).model
+    for name, p in avg.named_parameters():
+        want = 0.25 * w0[name] + 0.25 * w1[name] + 0.5 * w2[name]
+        torch.testing.assert_close(p.detach(), want.detach(), rtol=1e-5, atol=1e-6)
+    assert not torch.equal(dict(avg.named_parameters())["layers.0.weight"], w2["layers.0.weight"])
+
+
+def test_ema_needs_batch_norm_recalibration() -> None:
+    with pytest.raises(InvalidValueError, match="bn_recalibrate"):
+        TrainConfig(ema=0.99)
+    with pytest.raises(InvalidValueError, match="'ema'"):
+        TrainConfig(ema=1.0, bn_recalibrate=5)
+    assert TrainConfig(ema=0.99, bn_recalibrate=5).ema == 0.99
 
 
 def test_tiny_end_to_end_training_learns(cohort: Windows) -> None:

@@ -168,3 +168,20 @@ def test_concat_and_subset(run: dict[str, np.ndarray]) -> None:
     assert len(both) == 2 * len(w)
     assert len(both.subset(both.y > np.median(both.y))) <= len(w) + 1
     assert len(Windows.concat([])) == 0
+
+
+def test_copy_groups_numbers_identical_rows_alike() -> None:
+    from lvadcore.errors import ShapeError
+    from lvadcore.windows import copy_groups
+
+    rng = np.random.default_rng(1)
+    x = rng.standard_normal((4, 50)).astype(np.float32)
+    rows = x[[2, 0, 2, 1, 0, 3]].copy()
+    y = np.array([1, 2, 1, 3, 2, 4], np.float32)
+    np.testing.assert_array_equal(copy_groups(rows, y), [0, 1, 0, 2, 1, 3])
+    y[2] = 7.0  # the same window with another label is another row
+    np.testing.assert_array_equal(copy_groups(rows, y), [0, 1, 2, 3, 1, 4])
+    rows[4, 49] = np.nextafter(rows[4, 49], np.float32(np.inf))  # one ulp apart
+    np.testing.assert_array_equal(copy_groups(rows, y), [0, 1, 2, 3, 4, 5])
+    with pytest.raises(ShapeError, match="'x'"):
+        copy_groups(rows[0], y)

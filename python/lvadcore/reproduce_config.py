@@ -9,7 +9,7 @@ Sections and keys (the defaults are `--quick`'s; `--full` uses the paper's sizes
     [protocol]      t_pump_on, t_control, t_scenario, t_end (s), co_range, map_range, target, grid_step
     [windows]       length (samples of pump flow at 200 Hz fed to the CNN)
     [network]       fc, slope, dropout, batch_norm (`lvadcore.model.CnnConfig`; the convolutions are Fig. 3's)
-    [training]      iterations, batch_size, lr, lr_schedule, seed, bn_recalibrate, precision
+    [training]      iterations, batch_size, lr, lr_schedule, seed, bn_recalibrate, precision, ema, dedupe
     [cv]            mode ("random": the paper's split of runs; "patient": split of patients), folds
     [model]         estimator ("folds": the mean of the CV fold models, no more training; "final": one
                     CNN trained on every window, the paper's)
@@ -226,6 +226,15 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "precision": Key(
             choice("fp32", "bf16"), "training arithmetic: fp32, or bf16 autocast (about 2x faster)"
         ),
+        "ema": Key(
+            real(0.0, 1.0, hi_open=True),
+            "moving average of the weights, decay per iteration "
+            "(0: off, the last iterate; needs bn_recalibrate >= 1)",
+        ),
+        "dedupe": Key(
+            boolean,
+            "train on distinct windows only (a scenario run repeats its patient's pre-scenario windows)",
+        ),
     },
     "cv": {
         "mode": Key(
@@ -296,6 +305,8 @@ FULL: dict[str, dict[str, Any]] = {
         "seed": 0,
         "bn_recalibrate": 0,
         "precision": "bf16",
+        "ema": 0.0,
+        "dedupe": False,
     },
     "cv": {"mode": "random", "folds": 10},
     # The mean of the ten CV fold models, not the paper's one more CNN on every window: no more

@@ -38,7 +38,7 @@ from lvadcore._spec import check_choice
 from lvadcore.errors import FormatError, InvalidValueError, LvadError
 from lvadcore.metrics import agreement, table
 from lvadcore.model import CnnConfig, PreloadCnn
-from lvadcore.windows import Windows
+from lvadcore.windows import Windows, copy_groups
 
 CvMode = Literal["patient", "random"]
 CV_MODES: tuple[str, ...] = ("patient", "random")
@@ -83,6 +83,18 @@ class TrainConfig:
     # final weights, dropout off, float32), see `recalibrate_batch_norm`. 0: off (the running averages
     # that training leaves, torch's and MATLAB's default).
     bn_recalibrate: int = 0
+    # Train on distinct (window, label) pairs only: exact copies after the first are dropped before
+    # the normalisation statistics and the batches are drawn (`distinct_rows`). A protocol cohort has
+    # many: every scenario run of one patient at one speed is the same simulation until the scenario
+    # starts, so 45 % of the paper-size set's windows are six identical copies, and the batches
+    # weight those states six times. False: every window as given (the paper's, and earlier versions').
+    dedupe: bool = False
+    # Exponential moving average of the weights: after every Adam step each weight's average moves
+    # by (1 - ema) toward it (0.995: a horizon of about 200 iterations), and the averaged weights are
+    # the ones fit returns. Their batch-norm statistics are re-estimated (`bn_recalibrate` batches,
+    # which must then be >= 1): the running statistics of training belong to the last weights.
+    # 0: off, the last iterate (the paper's).
+    ema: float = 0.0
 
     def __post_init__(self) -> None:
         for name, lo in (("iterations", 1), ("batch_size", 1), ("threads", 1), ("bn_recalibrate", 0)):
@@ -106,6 +118,21 @@ class TrainConfig:
                 field="noise_sd",
                 value=repr(self.noise_sd),
                 allowed="0 <= SD <= 10 L/min",
+            )
+        if not (math.isfinite(self.ema) and 0.0 <= self.ema < 1.0):
+            raise InvalidValueError(
+                f"invalid value for 'ema': {self.ema!r} (allowed: 0 <= decay < 1; 0 = off)",
+                field="ema",
+                value=repr(self.ema),
+                allowed="0 <= decay < 1",
+            )
+        if self.ema > 0 and self.bn_recalibrate < 1:
+            raise InvalidValueError(
+                f"invalid value for 'bn_recalibrate': {self.bn_recalibrate} with ema {self.ema} "
+                "(allowed: >= 1 when ema > 0: the averaged weights need their own batch-norm statistics)",
+                field="bn_recalibrate",
+                value=str(self.bn_recalibrate),
+                allowed=">= 1 when ema > 0",
             )
         if not (math.isfinite(self.lr) and self.lr > 0):
             raise InvalidValueError(
@@ -193,6 +220,9 @@ def fit(
             allowed="equal to len(y), >= 2",
         )
     _deterministic(cfg)
+    if cfg.dedupe:
+        keep = distinct_rows(x, y)
+        x, y = x[keep], y[keep]
     model = PreloadCnn(model_config)
     xs = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
     ys = torch.from_numpy(np.ascontiguousarray(y, dtype=np.float32))
@@ -213,6 +243,8 @@ def fit(
     bar = _bar(progress, cfg.iterations, desc)
     t0 = time.perf_counter()
     model.train()
+    params = [p for p in model.parameters() if p.requires_grad]
+    averaged = [p.detach().clone() for p in params] if cfg.ema > 0 else []
     forward: Callable[[torch.Tensor], torch.Tensor] = model.forward_normalised
     if resolved_engine(cfg, len(xs)) == "compiled":
         compiled = _compiled_forward(cfg.precision)
@@ -231,6 +263,10 @@ def fit(
         loss = loss_fn(out.float(), y_norm[idx])
         loss.backward()
         opt.step()
+        if averaged:
+            with torch.no_grad():
+                for a, p in zip(averaged, params, strict=True):
+                    a.lerp_(p, 1.0 - cfg.ema)
         losses[it] = float(loss.detach())
         if bar is not None:
             bar.update(1)
@@ -238,10 +274,21 @@ def fit(
                 bar.set_postfix(loss=f"{losses[it]:.4f}")
     if bar is not None:
         bar.close()
+    if averaged:
+        with torch.no_grad():
+            for p, a in zip(params, averaged, strict=True):
+                p.copy_(a)
     if cfg.bn_recalibrate > 0:
         recalibrate_batch_norm(model, xs, cfg.bn_recalibrate, batch, cfg.seed)
     model.eval()
     return FitResult(model, losses, time.perf_counter() - t0)
+
+
+def distinct_rows(x: NDArray[np.float32], y: NDArray[np.float32]) -> NDArray[np.int64]:
+    """Indices of the first row of every distinct (window, label) pair, in order (see
+    `lvadcore.windows.copy_groups`)."""
+    _, first = np.unique(copy_groups(x, y), return_index=True)
+    return np.sort(first).astype(np.int64)
 
 
 @torch.no_grad()
@@ -620,13 +667,18 @@ def fold_model_paths(resume_dir: str | Path, folds: int) -> list[Path]:
     return paths
 
 
+#: TrainConfig fields added after resumable CV runs were first written; left out of the key at 0/False.
+_LATER = ("dedupe", "ema")
+
+
 def _cv_key(windows: Windows, mode: str, folds: int, model_config: CnnConfig | None, cfg: TrainConfig) -> str:
     """Digest of what a CV fold's result depends on: the settings, the windows and their labels."""
     h = hashlib.blake2b(digest_size=16)
     settings = {
         "mode": mode,
         "folds": folds,
-        "train": dataclasses.asdict(cfg),
+        # A setting added later is left out at its default, so earlier runs' folds still resume.
+        "train": {k: v for k, v in dataclasses.asdict(cfg).items() if not (k in _LATER and not v)},
         "model": (model_config or CnnConfig()).to_dict(),
     }
     h.update(json.dumps(settings, sort_keys=True, default=str).encode())

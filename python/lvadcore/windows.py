@@ -154,6 +154,39 @@ class Windows:
         )
 
 
+def copy_groups(x: NDArray[np.float32], y: NDArray[np.float32]) -> NDArray[np.int64]:
+    """Group number of each (window, label) row: rows equal byte for byte share a number, numbered
+    0, 1, ... in the order of their first row.
+
+    A protocol cohort has many such copies: every scenario run of one patient at one speed is the
+    same simulation until the scenario starts, so its windows up to then repeat in each of the six
+    runs. Rows are compared through a digest of their float32 bytes and then in full, so a digest
+    collision cannot merge two different rows."""
+    xc = np.ascontiguousarray(x, dtype=np.float32)
+    yc = np.ascontiguousarray(y, dtype=np.float32)
+    if xc.ndim != 2 or yc.shape != (len(xc),):
+        raise ShapeError(
+            f"invalid shape for 'x': {xc.shape} with y {yc.shape} (allowed: x (n, length), y (n,))",
+            field="x",
+            value=str(xc.shape),
+            allowed="(n, length) and y (n,)",
+        )
+    first: dict[bytes, list[int]] = {}
+    out = np.empty(len(xc), np.int64)
+    heads: list[int] = []
+    for i in range(len(xc)):
+        d = hashlib.blake2b(xc[i].tobytes(), digest_size=16)
+        d.update(yc[i].tobytes())
+        same = first.setdefault(d.digest(), [])
+        g = next((out[j] for j in same if yc[j] == yc[i] and np.array_equal(xc[j], xc[i])), -1)
+        if g < 0:
+            g = len(heads)
+            heads.append(i)
+            same.append(i)
+        out[i] = g
+    return out
+
+
 def extract(
     q_p: NDArray[np.floating[Any]],
     t_onset: NDArray[np.floating[Any]],

@@ -59,6 +59,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="after training, re-estimate the batch-norm statistics over N training batches (0: off)",
     )
     parser.add_argument(
+        "--ema",
+        type=float,
+        default=0.0,
+        metavar="D",
+        help="return the moving average of the weights with decay D, e.g. 0.995 "
+        "(needs --bn-recalibrate; 0: off)",
+    )
+    parser.add_argument(
+        "--dedupe",
+        action="store_true",
+        help="train on distinct windows only: drop exact copies (a scenario run repeats its patient's "
+        "pre-scenario windows at the same speed)",
+    )
+    parser.add_argument(
         "--augment-noise",
         type=float,
         default=0.0,
@@ -163,6 +177,8 @@ def run(args: argparse.Namespace) -> int:
         noise_sd=args.augment_noise,
         precision=args.precision,
         bn_recalibrate=args.bn_recalibrate,
+        dedupe=args.dedupe,
+        ema=args.ema,
     )
     settings = WindowSettings(t_pump_on=args.t_pump_on)
     out = Path(args.out)
