@@ -202,3 +202,35 @@ def test_paper_protocol_fidelity_small(tmp_path: Path) -> None:
     ok = runs["in_box"].astype(bool)
     assert runs.loc[ok, "tuned_co"].between(4, 6).all() and runs.loc[ok, "tuned_map"].between(70, 90).all()
     assert runs["target_preload"].notna().all()
+
+
+def test_load_cohorts_joins_disjoint_cohorts_with_new_ids(tmp_path: Path) -> None:
+    """Two cohorts train as one set: patient and run ids of the second follow the first's, the
+    windows are each cohort's own, and cohorts that share a patient are refused."""
+    from lvadcore.windows import WindowSettings, load_cohort, load_cohorts
+
+    ws = WindowSettings(t_pump_on=SHORT.t_pump_on)
+    a = _gen(tmp_path, "a", make_cohort(2, 21), threads=2)
+    b = _gen(tmp_path, "b", make_cohort(3, 22), threads=2)
+    wa, wb = load_cohort(a, ws), load_cohort(b, ws)
+    both = load_cohorts([a, b], ws)
+    assert len(both) == len(wa) + len(wb) > 0
+    np.testing.assert_array_equal(both.x, np.concatenate([wa.x, wb.x]))
+    np.testing.assert_array_equal(both.patient_id, np.concatenate([wa.patient_id, wb.patient_id + 2]))
+    np.testing.assert_array_equal(both.run_id, np.concatenate([wa.run_id, wb.run_id + 8]))
+    assert np.unique(both.patient_id).size == 5
+    assert load_cohorts([a], ws).x.shape == wa.x.shape
+    with pytest.raises(errors.InvalidValueError, match="share patients"):
+        load_cohorts([a, b, _gen(tmp_path, "c", make_cohort(1, 21), threads=2)], ws)
+    with pytest.raises(errors.InvalidValueError, match="'data'"):
+        load_cohorts([], ws)
+    # `lvadcore train --data A B`: one model over both cohorts' patients.
+    pytest.importorskip("torch")
+    from lvadcore.cli import main
+    from lvadcore.export import NumpyCnn
+
+    out = tmp_path / "trained"
+    argv = ["train", "--data", str(a), str(b), "--out", str(out), "--cv", "none", "--iterations", "2"]
+    assert main([*argv, "--batch-size", "16", "--t-pump-on", "4", "--no-progress"]) == 0
+    info = NumpyCnn.load(out / "model.safetensors").train_info
+    assert info["patients"] == 5 and info["windows"] == len(both) and len(info["data"]) == 2

@@ -57,6 +57,8 @@ if TYPE_CHECKING:
     import pandas as pd
     import pyarrow as pa
 
+    from lvadcore.cohort import Cohort
+
 #: Waveforms kept per run (all at the output rate, 200 Hz).
 WAVEFORMS = ("q_p", "p_lv", "p_ao", "p_la", "speed")
 CHUNK = 4000
@@ -425,6 +427,14 @@ class Dataset:
 
     def run_path(self, run_id: int) -> Path:
         return run_path(self.root, run_id)
+
+    def cohort(self) -> Cohort:
+        """The virtual patients of this dataset (parameter values, seed, spread and preset)."""
+        from lvadcore.cohort import Cohort
+
+        cfg = self.manifest["config"]["cohort"]
+        vals = self.patients.drop(columns="patient_id").to_numpy(dtype=np.float64)
+        return Cohort(vals, cfg["seed"], cfg["spread"], cfg["preset"])
 
     def waveform(self, run_id: int, name: str) -> NDArray[np.float32]:
         """One stored waveform of one run (one of `WAVEFORMS`)."""

@@ -370,6 +370,49 @@ def load_cohort(
     return w
 
 
+def load_cohorts(data_dirs: Sequence[str | Path], settings: WindowSettings = WindowSettings()) -> Windows:
+    """The windows of several cohort directories as one set, for training on more patients.
+
+    The cohorts must be disjoint (other seeds, no shared parameter vector: `cohort.check_disjoint`),
+    so that patient-grouped folds stay honest. Patient and run ids are renumbered: those of each
+    directory after the first are shifted past the largest of the ones before. One directory is
+    `load_cohort`'s set unchanged."""
+    from lvadcore.cohort import check_disjoint
+    from lvadcore.dataset import open_dataset
+
+    dirs = [Path(d) for d in data_dirs]
+    if not dirs:
+        raise InvalidValueError(
+            "invalid value for 'data': no directory (allowed: one or more cohort directories)",
+            field="data",
+            value="[]",
+            allowed="one or more cohort directories",
+        )
+    if len(dirs) == 1:
+        return load_cohort(dirs[0], settings)
+    cohorts = [open_dataset(d).cohort() for d in dirs]
+    for i in range(len(dirs)):
+        for j in range(i):
+            try:
+                check_disjoint(cohorts[j], cohorts[i])
+            except InvalidValueError as e:
+                raise InvalidValueError(
+                    f"invalid value for 'data': {str(dirs[i])!r} and {str(dirs[j])!r} share patients ({e}) "
+                    "(allowed: disjoint cohorts)",
+                    field="data",
+                    value=str(dirs[i]),
+                    allowed="disjoint cohorts",
+                ) from None
+    parts, patient0, run0 = [], 0, 0
+    for d in dirs:
+        w = load_cohort(d, settings)
+        w = dataclasses.replace(w, patient_id=w.patient_id + patient0, run_id=w.run_id + run0)
+        parts.append(w)
+        if len(w):
+            patient0, run0 = int(w.patient_id.max()) + 1, int(w.run_id.max()) + 1
+    return Windows.concat(parts, settings.length)
+
+
 def simulate_windows(
     n_patients: int = 6,
     *,

@@ -129,7 +129,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from lvadcore import scenarios as sc
-    from lvadcore.cohort import Cohort, check_disjoint, make_cohort
+    from lvadcore.cohort import check_disjoint, make_cohort
     from lvadcore.generate import fidelity, generate
     from lvadcore.protocol import Protocol
 
@@ -150,14 +150,9 @@ def run(args: argparse.Namespace) -> int:
         )
     cohort = make_cohort(args.patients, args.seed, args.spread, args.preset)
     if args.disjoint_from:
-        import pandas as pd
-
         from lvadcore.dataset import open_dataset
 
-        other = open_dataset(args.disjoint_from)
-        cfg = other.manifest["config"]["cohort"]
-        vals = pd.read_parquet(other.root / "patients.parquet").drop(columns="patient_id").to_numpy()
-        check_disjoint(Cohort(vals, cfg["seed"], cfg["spread"], cfg["preset"]), cohort)
+        check_disjoint(open_dataset(args.disjoint_from).cohort(), cohort)
     if args.threads is not None and args.threads < 0:
         raise InvalidValueError(
             f"invalid value for '--threads': {args.threads} (allowed: >= 0, 0 = all cores)",

@@ -19,7 +19,13 @@ HELP = "cross-validate the preload CNN on a cohort directory and export a model 
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--data", required=True, metavar="DIR", help="cohort directory (runs.parquet, runs/)")
+    parser.add_argument(
+        "--data",
+        required=True,
+        nargs="+",
+        metavar="DIR",
+        help="cohort directory (runs.parquet, runs/); several disjoint cohorts train as one set",
+    )
     parser.add_argument("--out", required=True, metavar="DIR", help="output directory")
     parser.add_argument(
         "--cv",
@@ -155,7 +161,7 @@ def run(args: argparse.Namespace) -> int:
         ) from None
     import numpy as np
 
-    from lvadcore.windows import WindowSettings, load_cohort
+    from lvadcore.windows import WindowSettings, load_cohorts
 
     # Every argument is checked before anything is written.
     if args.ensemble and args.cv == "none":
@@ -185,14 +191,14 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     log = _log(out)
     t0 = time.perf_counter()
-    windows = load_cohort(args.data, settings)
+    windows = load_cohorts(args.data, settings)
     n_pat, n_run = len(np.unique(windows.patient_id)), len(np.unique(windows.run_id))
     log.info(
         "windows: %d from %d runs of %d patients (%s) in %.1f s; label mean %.2f SD %.2f mmHg",
         len(windows),
         n_run,
         n_pat,
-        args.data,
+        ", ".join(args.data),
         time.perf_counter() - t0,
         windows.y.mean(),
         windows.y.std(),
@@ -202,7 +208,9 @@ def run(args: argparse.Namespace) -> int:
         log.info("CV folds: %d at a time, %d torch thread(s) each", workers, per_worker)
     info: dict[str, Any] = {
         "seed": args.seed,
-        "data": str(Path(args.data).resolve()),
+        "data": str(Path(args.data[0]).resolve())
+        if len(args.data) == 1
+        else [str(Path(d).resolve()) for d in args.data],
         "windows": len(windows),
         "patients": n_pat,
         "runs": n_run,
