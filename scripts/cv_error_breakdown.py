@@ -1,7 +1,11 @@
 """Where the cross-validation error of a `lvadcore reproduce` run lies: the out-of-fold CNN estimates
 of DIR/cv/predictions.npz against their labels, split by protocol phase, by scenario within each
-phase, by preload band and by speed, and the share of the squared error that the mean of each
-patient or each run would remove.
+phase, by whether the window has an identical copy in its fold's training set, by preload band and
+by speed, and the share of the squared error that the mean of each patient or each run would remove.
+
+Copies: a patient's scenario runs at one speed are one simulation until the scenario starts, so
+their windows up to then are identical; with folds over runs (the paper's random split), nearly
+every such window has a copy in the training folds, and its estimate is partly recall.
 
     python scripts/cv_error_breakdown.py DIR [--transient S] [--json FILE]
 
@@ -25,7 +29,7 @@ from numpy.typing import NDArray
 from lvadcore.metrics import agreement
 from lvadcore.reproduce import window_settings
 from lvadcore.reproduce_config import load
-from lvadcore.windows import load_cohort
+from lvadcore.windows import copy_groups, load_cohort
 
 LABEL_BANDS = (
     (-np.inf, 0.0),
@@ -84,6 +88,14 @@ def group_mean_share(residual: NDArray[np.float64], keys: NDArray[Any]) -> dict[
     }
 
 
+def copy_in_training(groups: NDArray[np.int64], fold: NDArray[Any]) -> NDArray[np.bool_]:
+    """Whether each window has an identical copy (same `groups` number) that another fold validates,
+    i.e. one that was in its own fold's training set."""
+    pair = np.unique(np.stack([groups, fold], axis=1), axis=0, return_inverse=True)[1].ravel()
+    in_fold = np.bincount(pair)[pair]  # copies in the window's own fold, itself included
+    return np.bincount(groups)[groups] > in_fold
+
+
 def breakdown(out: str | Path, transient_s: float = 15.0) -> dict[str, Any]:
     """The error breakdown of the reproduce run in `out` (see the module docstring)."""
     root = Path(out)
@@ -103,6 +115,7 @@ def breakdown(out: str | Path, transient_s: float = 15.0) -> dict[str, Any]:
     def stats(mask: NDArray[np.bool_]) -> dict[str, float]:
         return _stats(est[mask], meas[mask], total_sq)
 
+    copied = copy_in_training(copy_groups(w.x, w.y), fold)
     scenarios = sorted(str(s) for s in np.unique(w.scenario))
     doc: dict[str, Any] = {
         "dir": str(root),
@@ -113,6 +126,10 @@ def breakdown(out: str | Path, transient_s: float = 15.0) -> dict[str, Any]:
         "phase": {k: stats(m) for k, m in phases.items()},
         "scenario_phase": {
             s: {k: stats(m & (w.scenario == s)) for k, m in phases.items()} for s in scenarios
+        },
+        "copy_in_training": {
+            "copy in training": stats(copied),
+            "no copy": stats(~copied),
         },
         "label_band": {f"{lo:g}..{hi:g}": stats((meas >= lo) & (meas < hi)) for lo, hi in LABEL_BANDS},
         "speed": {f"{s:g}": stats(w.speed == s) for s in np.unique(w.speed)},
@@ -150,6 +167,10 @@ def render(doc: dict[str, Any]) -> str:
         _table("all", {"all": doc["all"]}),
         _table(f"phase (pump-on transient: the first {doc['transient_s']:g} s after pump on)", doc["phase"]),
         *(_table(f"scenario {s}", rows) for s, rows in doc["scenario_phase"].items()),
+        _table(
+            "copy in training (an identical window and label of another run in the fold's training set)",
+            doc["copy_in_training"],
+        ),
         _table("preload band (mmHg)", doc["label_band"]),
         _table("speed (rpm)", doc["speed"]),
         "error removed by subtracting each group's mean error\n"

@@ -326,6 +326,16 @@ def test_group_mean_share_by_hand() -> None:
     assert got["share_removed"] == pytest.approx(1.0 - 1.0 / 5.5)
 
 
+def test_copy_in_training_by_hand() -> None:
+    """A window has a copy in training when an identical one is validated by another fold."""
+    import numpy as np
+
+    copied = _error_breakdown_script().copy_in_training
+    groups = np.array([0, 0, 1, 1, 2, 3, 3, 3])
+    fold = np.array([0, 1, 0, 0, 1, 0, 0, 1])
+    np.testing.assert_array_equal(copied(groups, fold), [1, 1, 0, 0, 0, 1, 1, 1])
+
+
 def test_cv_error_breakdown_partitions_the_out_of_fold_error(
     study: tuple[Path, dict[str, dict[str, Any]]], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -341,7 +351,7 @@ def test_cv_error_breakdown_partitions_the_out_of_fold_error(
         d = f["predicted"].astype(np.float64) - f["measured"].astype(np.float64)
     assert doc["windows"] == d.size and doc["folds"] == 2
     assert doc["all"]["rmse"] == pytest.approx(float(np.sqrt(np.mean(d**2))))
-    for part in ("phase", "label_band"):
+    for part in ("phase", "label_band", "copy_in_training"):
         rows = doc[part].values()
         assert sum(v["n"] for v in rows) == d.size
         assert sum(v["share_sq_error"] for v in rows if v["n"]) == pytest.approx(1.0)
@@ -349,6 +359,9 @@ def test_cv_error_breakdown_partitions_the_out_of_fold_error(
     per_scenario = doc["scenario_phase"]
     assert set(per_scenario) == {"falling_svr", "postural"}
     assert sum(v["n"] for rows in per_scenario.values() for v in rows.values()) == d.size
+    # Only windows before the scenario can repeat across a patient's scenario runs.
+    pre = doc["phase"]["pump-on transient"]["n"] + doc["phase"]["steady"]["n"]
+    assert 0 < doc["copy_in_training"]["copy in training"]["n"] <= pre
     assert doc["group_means"]["run"]["groups"] == 3 * 2 * 2
     assert (
         0.0
@@ -416,3 +429,40 @@ def test_input_channel_study_runs_on_a_finished_study(
         assert v["all"]["n"] == sum(v[k]["n"] for k in ("pump-on transient", "steady", "scenario"))
     with pytest.raises(SystemExit):
         mod.main([str(out), "--channels", "flow+p_lv"])
+
+
+def test_cohort_size_study_runs_on_a_finished_study(
+    study: tuple[Path, dict[str, dict[str, Any]]], tmp_path: Path
+) -> None:
+    """scripts/cohort_size_study.py: the held-out patients are the patient-grouped fold's, adding
+    extra patients grows the training set by their windows only, and a cohort of the run's own seed
+    or of another timeline is refused."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "cohort_size_study.py"
+    spec = importlib.util.spec_from_file_location("cohort_size_study", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out, _ = study
+    extra = tmp_path / "extra"
+    reproduce._train_data(tiny(train_cohort={"seed": 77, "patients": 2}), out, extra, progress=False)
+    doc_path = tmp_path / "size.json"
+    argv = [str(out), "--extra", str(extra / "data"), "--add", "0", "2", "--iterations", "2"]
+    assert mod.main([*argv, "--workers", "0", "--json", str(doc_path)]) == 0
+    doc = json.loads(doc_path.read_text())
+    base, more = doc["variants"]
+    assert (base["add"], more["add"]) == (0, 2)
+    assert more["train_patients"] == base["train_patients"] + 2
+    assert more["train_windows"] > base["train_windows"]
+    assert all(_finite(v["validation"]["all"]["rmse"]) for v in doc["variants"])
+    _, w, _, tr, va = mod.split(out, extra / "data", 1)
+    assert not set(w.patient_id[tr]) & set(w.patient_id[va])
+    with pytest.raises(ValueError, match="seed"):
+        mod._check_extra(out, out / "train_data" / "data")
+    other = tmp_path / "other"
+    reproduce._train_data(
+        tiny(train_cohort={"seed": 78, "patients": 2}, protocol={"t_end": 24.0}), out, other, progress=False
+    )
+    with pytest.raises(ValueError, match="protocol"):
+        mod._check_extra(out, other / "data")
