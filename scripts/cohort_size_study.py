@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import os
 import sys
 import time
@@ -42,7 +41,7 @@ from lvadcore.windows import Windows, load_cohort
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 # The sibling script, so that both split the protocol phases the same way.
-from cv_error_breakdown import phase_masks
+from cv_error_breakdown import mask_agreement, phase_masks
 
 
 def _check_extra(root: Path, extra: Path) -> None:
@@ -167,8 +166,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     for r in results:
         est = r["predicted"].astype(np.float64)
-        nan = {"r": math.nan, "rmse": math.nan}
-        row = {k: agreement(est[m], y[m]) if m.sum() >= 2 else nan for k, m in masks.items()}
+        row = mask_agreement(est, y, masks)
         doc["variants"].append({k: v for k, v in r.items() if k != "predicted"} | {"validation": row})
         cells = " ".join(f"{row[k]['rmse']:12.2f} ({row[k]['r']:.3f})" for k in masks)
         print(

@@ -56,6 +56,14 @@ def phase_masks(
     }
 
 
+def mask_agreement(
+    est: NDArray[np.float64], meas: NDArray[np.float64], masks: dict[str, NDArray[np.bool_]]
+) -> dict[str, dict[str, float]]:
+    """`metrics.agreement` over each mask's windows (R and RMSE NaN, n 0, below two windows)."""
+    nan = {"r": float("nan"), "rmse": float("nan"), "n": 0}
+    return {k: agreement(est[m], meas[m]) if m.sum() >= 2 else dict(nan) for k, m in masks.items()}
+
+
 def _stats(est: NDArray[np.float64], meas: NDArray[np.float64], total_sq: float) -> dict[str, float]:
     """`metrics.agreement`'s R, RMSE and bias (NaN below two windows), with the label's mean and SD
     and the share of all the squared error."""

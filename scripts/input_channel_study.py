@@ -37,14 +37,13 @@ import h5py
 import numpy as np
 from numpy.typing import NDArray
 
-from lvadcore.metrics import agreement
 from lvadcore.reproduce import window_settings
 from lvadcore.reproduce_config import load
 from lvadcore.windows import Windows, load_cohort
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 # The sibling script, so that both split the protocol phases the same way.
-from cv_error_breakdown import phase_masks
+from cv_error_breakdown import mask_agreement, phase_masks
 
 EXTRA = ("p_ao", "speed", "p_la")
 
@@ -205,8 +204,7 @@ def main(argv: list[str] | None = None) -> int:
             **phases,
             **{f"{s} scenario": phases["scenario"] & (scen == s) for s in ("rising_svr", "exercise")},
         }
-        nan = {"r": math.nan, "rmse": math.nan, "n": 0}
-        row = {k: agreement(est[m], y[m]) if m.sum() >= 2 else nan for k, m in masks.items()}
+        row = mask_agreement(est, y, masks)
         doc["variants"][r["name"]] = {"seconds": r["seconds"], **row}
         cells = " ".join(f"{row[k]['rmse']:9.2f} ({row[k]['r']:.3f})" for k in phases)
         print(

@@ -299,15 +299,20 @@ def test_cpu_accounting_reads_proc_stat(tmp_path: Path) -> None:
     assert cpu_share(None, tb) is None and cpu_share(tb, ta) is None and _cpu_note(None) == ""
 
 
-def _error_breakdown_script() -> Any:
+def _script(name: str) -> Any:
+    """scripts/NAME.py as a module."""
     import importlib.util
 
-    path = Path(__file__).resolve().parents[1] / "scripts" / "cv_error_breakdown.py"
-    spec = importlib.util.spec_from_file_location("cv_error_breakdown", path)
+    path = Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
     assert spec is not None and spec.loader is not None
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
+
+
+def _error_breakdown_script() -> Any:
+    return _script("cv_error_breakdown")
 
 
 def test_group_mean_share_by_hand() -> None:
@@ -390,17 +395,11 @@ def test_input_channel_study_runs_on_a_finished_study(
     """scripts/input_channel_study.py: the second channel is cut from the run files at the flow
     windows' own samples (rebuilding the flow itself gives the windows back exactly), each variant
     reports finite figures per phase, and a channel outside the list is refused."""
-    import importlib.util
-
     import numpy as np
 
     from lvadcore.windows import load_cohort
 
-    path = Path(__file__).resolve().parents[1] / "scripts" / "input_channel_study.py"
-    spec = importlib.util.spec_from_file_location("input_channel_study", path)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _script("input_channel_study")
     out, _ = study
     cfg = load(out / "config.toml")
     data = out / "train_data" / "data"
@@ -437,13 +436,7 @@ def test_cohort_size_study_runs_on_a_finished_study(
     """scripts/cohort_size_study.py: the held-out patients are the patient-grouped fold's, adding
     extra patients grows the training set by their windows only, and a cohort of the run's own seed
     or of another timeline is refused."""
-    import importlib.util
-
-    path = Path(__file__).resolve().parents[1] / "scripts" / "cohort_size_study.py"
-    spec = importlib.util.spec_from_file_location("cohort_size_study", path)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _script("cohort_size_study")
     out, _ = study
     extra = tmp_path / "extra"
     reproduce._train_data(tiny(train_cohort={"seed": 77, "patients": 2}), out, extra, progress=False)
