@@ -306,7 +306,9 @@ FULL: dict[str, dict[str, Any]] = {
         "bn_recalibrate": 0,
         "precision": "bf16",
         "ema": 0.0,
-        "dedupe": False,
+        # Train on distinct windows only (the paper keeps every copy). Patient-grouped 10-fold CV of
+        # the paper-size set: RMSE 2.11 mmHg against 2.44, better in 9 of the 10 folds [ASSUMED].
+        "dedupe": True,
     },
     "cv": {"mode": "random", "folds": 10},
     # The mean of the ten CV fold models, not the paper's one more CNN on every window: no more

@@ -74,9 +74,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--dedupe",
-        action="store_true",
+        action=argparse.BooleanOptionalAction,
+        default=True,
         help="train on distinct windows only: drop exact copies (a scenario run repeats its patient's "
-        "pre-scenario windows at the same speed)",
+        "pre-scenario windows at the same speed); --no-dedupe keeps every window (the paper's)",
     )
     parser.add_argument(
         "--augment-noise",
