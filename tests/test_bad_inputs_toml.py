@@ -481,6 +481,24 @@ REPRO_ROWS: list[tuple[str, str, type[LvadError], list[str]]] = [
         ["training.bn_recalibrate", "-1", ">= 0"],
     ),
     (
+        "ema at 1",
+        "[training]\nema = 1.0\n",
+        InvalidValueError,
+        ["training.ema", "1.0", "value < 1"],
+    ),
+    (
+        "ema without recalibration",
+        "[training]\nema = 0.99\n",
+        InvalidValueError,
+        ["training.bn_recalibrate", ">= 1 when ema > 0"],
+    ),
+    (
+        "dedupe word",
+        "[training]\ndedupe = 'yes'\n",
+        InvalidValueError,
+        ["training.dedupe", "'yes'"],
+    ),
+    (
         "tuning_band reversed",
         "[protocol]\ntuning_band = [14.0, 4.0]\n",
         InvalidValueError,

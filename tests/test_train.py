@@ -280,6 +280,8 @@ def test_train_command_refuses_bad_settings_before_writing(tmp_path: Path) -> No
         ["--precision", "fp16"],
         ["--augment-noise", "-1"],
         ["--cv", "none", "--ensemble"],
+        ["--ema", "0.99"],
+        ["--ema", "1.5", "--bn-recalibrate", "5"],
     ):
         try:
             code = main(["train", "--data", str(tmp_path), "--out", str(out), *bad])
