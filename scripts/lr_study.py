@@ -78,6 +78,7 @@ def parse_setting(setting: str, precision: str, iterations: int) -> tuple[Any, A
     convs = tuple(dataclasses.replace(c, filters=max(1, round(c.filters * width))) for c in net.convs)
     fc = tuple(int(v) for v in opts["fc"].split("-")) if "fc" in opts else net.fc
     net = dataclasses.replace(net, convs=convs, fc=fc, dropout=float(opts.get("dropout", net.dropout)))
+    ema = float(opts.get("ema", 0.0))
     cfg = TrainConfig(
         threads=1,
         precision=opts.get("precision", precision),
@@ -87,8 +88,8 @@ def parse_setting(setting: str, precision: str, iterations: int) -> tuple[Any, A
         batch_size=int(opts.get("batch", TrainConfig.batch_size)),
         seed=int(opts.get("seed", 0)),
         dedupe=bool(int(opts.get("dedupe", 0))),
-        ema=float(opts.get("ema", 0.0)),
-        bn_recalibrate=50 if float(opts.get("ema", 0.0)) > 0 else 0,
+        ema=ema,
+        bn_recalibrate=50 if ema > 0 else 0,
     )
     return net, cfg
 
@@ -114,7 +115,7 @@ def _run(
     res = fit(windows.x[tr], windows.y[tr], net, cfg)
     phases: dict[str, NDArray[np.bool_]] = {}
     if config is not None:
-        from cv_error_breakdown import phase_masks
+        from cv_error_breakdown import mask_agreement, phase_masks
 
         from lvadcore.reproduce_config import load
 
@@ -132,10 +133,10 @@ def _run(
         val = agreement(est, windows.y[va])
         train = agreement(predict(res.model, windows.x[sample], engine="rust"), windows.y[sample])
         row[f"val_rmse{tag}"], row[f"val_r{tag}"] = val["rmse"], val["r"]
-        for name in ("steady", "scenario"):
-            if name in phases:
-                m = phases[name]
-                row[f"{name}_rmse{tag}"] = agreement(est[m], windows.y[va][m])["rmse"]
+        if phases:
+            by_phase = mask_agreement(est, windows.y[va].astype(np.float64), phases)
+            for name in ("steady", "scenario"):
+                row[f"{name}_rmse{tag}"] = by_phase[name]["rmse"]
         row[f"val_bias{tag}"], row[f"train_rmse{tag}"] = val["bias"], train["rmse"]
     return row
 

@@ -171,17 +171,16 @@ def copy_groups(x: NDArray[np.float32], y: NDArray[np.float32]) -> NDArray[np.in
             value=str(xc.shape),
             allowed="(n, length) and y (n,)",
         )
-    first: dict[bytes, list[int]] = {}
+    first: dict[bytes, list[int]] = {}  # digest -> the first row of each group with that digest
     out = np.empty(len(xc), np.int64)
-    heads: list[int] = []
+    groups = 0
     for i in range(len(xc)):
         d = hashlib.blake2b(xc[i].tobytes(), digest_size=16)
         d.update(yc[i].tobytes())
         same = first.setdefault(d.digest(), [])
         g = next((out[j] for j in same if yc[j] == yc[i] and np.array_equal(xc[j], xc[i])), -1)
         if g < 0:
-            g = len(heads)
-            heads.append(i)
+            g, groups = groups, groups + 1
             same.append(i)
         out[i] = g
     return out
