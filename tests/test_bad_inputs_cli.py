@@ -138,6 +138,13 @@ CASES: list[CliCase] = [
     ("train lr nan", [*TRAIN, "--lr", "nan"], ["'lr'", "nan", "finite"]),
     ("train cv unknown", [*TRAIN, "--cv", "loo"], ["--cv", "invalid choice", "'loo'"]),
     ("train folds text", [*TRAIN, "--folds", "ten"], ["--folds", "invalid int value"]),
+    ("train final seeds repeated", [*TRAIN, "--final-seeds", "1,1"], ["'final_seeds'", "'1,1'", "distinct"]),
+    ("train final seeds text", [*TRAIN, "--final-seeds", "0,x"], ["'final_seeds'", "'0,x'", "integers"]),
+    (
+        "train final seeds without a final",
+        [*TRAIN, "--final-seeds", "0,1", "--no-final"],
+        ["'final_seeds'", "0,1", "without --no-final"],
+    ),
     ("estimate model missing", [*EST, "--model", str(DIR / "none.safetensors")], ["none.safetensors"]),
     (
         "estimate model a pickle",

@@ -28,9 +28,11 @@ from lvadcore.train import (  # noqa: E402
     cross_validate,
     distinct_rows,
     fit,
+    fit_seeds,
     fold_model_paths,
     make_folds,
     predict,
+    seed_model_path,
     state_digest,
 )
 from lvadcore.windows import Windows, simulate_windows  # noqa: E402
@@ -269,6 +271,19 @@ def test_train_command_writes_its_outputs(tmp_path: Path) -> None:
     assert sorted(p.name for p in (out_dir / "folds").glob("*.safetensors")) == [
         f"fold_{i}.safetensors" for i in (1, 2, 3)
     ]
+    # --final-seeds: one final network per seed in DIR/seeds, model.safetensors their ensemble.
+    seeds_dir = tmp_path / "seeds-out"
+    final_args = ["--cv", "none", "--iterations", "3", "--batch-size", "16", "--no-progress"]
+    seeds_args = ["--final-seeds", "4,2", "--workers", "2"]
+    assert main([*args[:3], "--out", str(seeds_dir), *final_args, *seeds_args]) == 0
+    ens = load_numpy(seeds_dir / "model.safetensors")
+    assert isinstance(ens, NumpyEnsemble) and len(ens.members) == 2
+    assert ens.train_info["final_seeds"] == [4, 2]
+    assert [m.train_info["seed"] for m in ens.members] == [4, 2]
+    assert sorted(p.name for p in (seeds_dir / "seeds").glob("*.safetensors")) == [
+        "model_seed2.safetensors",
+        "model_seed4.safetensors",
+    ]
 
 
 def test_train_command_refuses_bad_settings_before_writing(tmp_path: Path) -> None:
@@ -282,6 +297,9 @@ def test_train_command_refuses_bad_settings_before_writing(tmp_path: Path) -> No
         ["--cv", "none", "--ensemble"],
         ["--ema", "0.99"],
         ["--ema", "1.5", "--bn-recalibrate", "5"],
+        ["--final-seeds", "1,1"],
+        ["--final-seeds", "a"],
+        ["--final-seeds", "1,2", "--no-final"],
     ):
         try:
             code = main(["train", "--data", str(tmp_path), "--out", str(out), *bad])
@@ -419,6 +437,35 @@ def test_parallel_folds_are_the_serial_folds(cohort: Windows, tmp_path: Path) ->
         np.testing.assert_allclose(NumpyCnn.load(path).predict(cohort.x[va]), par.predicted[va], atol=1e-3)
     np.testing.assert_array_equal(par.fold_of, serial.fold_of)
     assert par.fold_metrics == serial.fold_metrics
+
+
+def test_seed_members_are_the_single_fits_and_resume(cohort: Windows, tmp_path: Path) -> None:
+    """fit_seeds: each member is `fit` with its seed (serially and in two processes alike), the files
+    carry their seed and fit, and a rerun with resume reuses them while a changed setting retrains."""
+    cfg = TrainConfig(iterations=4, batch_size=32, seed=99, threads=1)
+    x, y = cohort.x[:400], cohort.y[:400]
+    serial = fit_seeds(x, y, [3, 1], tmp_path / "serial", config=cfg, train_info={"note": "t"})
+    par = fit_seeds(x, y, [3, 1], tmp_path / "par", config=cfg, workers=2)
+    assert [m.seed for m in serial] == [3, 1] and all(m.trained for m in serial + par)
+    for a, b in zip(serial, par, strict=True):
+        assert a.path == seed_model_path(tmp_path / "serial", a.seed) and a.path.is_file()
+        single = fit(x, y, config=replace(cfg, seed=a.seed)).model
+        want = single(torch.from_numpy(x)).detach().double().numpy()
+        for path in (a.path, b.path):
+            net = NumpyCnn.load(path)
+            np.testing.assert_allclose(net.predict(x), want, atol=1e-4)
+            assert net.train_info["seed"] == a.seed and net.train_info["final_fit"]["n"] == len(x)
+        assert a.fit == b.fit
+        assert a.fit["rmse"] == pytest.approx(agreement(want, y)["rmse"], abs=1e-3)
+    assert NumpyCnn.load(serial[0].path).train_info["note"] == "t"
+    before = serial[0].path.stat().st_mtime_ns
+    again = fit_seeds(x, y, [3, 1], tmp_path / "serial", config=cfg, resume=True)
+    assert not any(m.trained for m in again) and [m.fit for m in again] == [m.fit for m in serial]
+    assert serial[0].path.stat().st_mtime_ns == before
+    changed = fit_seeds(x, y, [3], tmp_path / "serial", config=replace(cfg, iterations=5), resume=True)
+    assert changed[0].trained
+    with pytest.raises(InvalidValueError, match="seeds"):
+        fit_seeds(x, y, [1, 1], tmp_path / "bad", config=cfg)
 
 
 def test_fold_workers() -> None:

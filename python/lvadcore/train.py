@@ -24,7 +24,7 @@ import json
 import math
 import shutil
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -282,6 +282,162 @@ def fit(
         recalibrate_batch_norm(model, xs, cfg.bn_recalibrate, batch, cfg.seed)
     model.eval()
     return FitResult(model, losses, time.perf_counter() - t0)
+
+
+@dataclass
+class SeedFit:
+    """One member of a seed ensemble (`fit_seeds`): its file, training time and training-set fit."""
+
+    seed: int
+    path: Path
+    seconds: float
+    fit: dict[str, float]
+    trained: bool  # False: an earlier run's file, reused (`resume`)
+
+
+def seed_model_path(out_dir: str | Path, seed: int) -> Path:
+    """Where `fit_seeds` writes the member of seed `seed`."""
+    return Path(out_dir) / f"model_seed{seed}.safetensors"
+
+
+def fit_seeds(
+    x: NDArray[np.float32],
+    y: NDArray[np.float32],
+    seeds: Sequence[int],
+    out_dir: str | Path,
+    model_config: CnnConfig | None = None,
+    config: TrainConfig | None = None,
+    *,
+    workers: int = 1,
+    resume: bool = False,
+    train_info: dict[str, Any] | None = None,
+    progress: bool = False,
+) -> list[SeedFit]:
+    """Train one model per seed on all of `x`, `y` (the final fit of `fit`, `config.seed` replaced by
+    each of `seeds`) and export each to `seed_model_path(out_dir, seed)`; `lvadcore.export.save_ensemble`
+    of the files gives the seed ensemble. A single network's error on unseen patients depends on its
+    seed by up to 1.3 mmHg on the paper-size set (README); the ensemble's mean removes most of that.
+
+    Each member is exactly `fit(x, y, model_config, replace(config, seed=s))`: with `workers` > 1 that
+    many spawned processes train members at once, each with `config.threads` torch threads, and the
+    weights are the same as training them one after another with that thread count. Each file carries
+    `train_info`, its seed and a key of the settings and data; with `resume`, a member whose file holds
+    the same key is loaded instead of trained again, so an interrupted run resumes. The training-set
+    fit is measured with the Rust engine on the exported file. Returns the members in `seeds` order."""
+    cfg = config or TrainConfig()
+    _check_workers(workers, 1)
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise InvalidValueError(
+            f"invalid value for 'seeds': {list(seeds)!r} (allowed: one or more distinct integers)",
+            field="seeds",
+            value=repr(list(seeds)),
+            allowed="distinct integers, at least one",
+        )
+    rdir = Path(out_dir)
+    rdir.mkdir(parents=True, exist_ok=True)
+    keys = {s: _final_key(x, y, model_config, dataclasses.replace(cfg, seed=s)) for s in seeds}
+    infos = {s: {**(train_info or {}), "seed": s, "final_key": keys[s]} for s in seeds}
+    done: dict[int, SeedFit] = {}
+    for s in seeds:
+        reused = _load_member(seed_model_path(rdir, s), keys[s]) if resume else None
+        if reused is not None:
+            done[s] = SeedFit(s, seed_model_path(rdir, s), reused[0], reused[1], trained=False)
+    pending = [s for s in seeds if s not in done]
+    if workers > 1 and len(pending) > 1:
+        import tempfile
+
+        with tempfile.TemporaryDirectory(prefix="lvadcore-seeds-") as tmp:
+            xpath = Path(tmp) / "x.npy"
+            np.save(xpath, np.ascontiguousarray(x, dtype=np.float32))
+            with lvadcore.workers.pool(min(workers, len(pending))) as pool:
+                futures = {
+                    s: pool.submit(
+                        _seed_task,
+                        str(xpath),
+                        np.asarray(y),
+                        model_config,
+                        dataclasses.replace(cfg, seed=s),
+                        seed_model_path(rdir, s),
+                        infos[s],
+                    )
+                    for s in pending
+                }
+                try:
+                    for s, fut in futures.items():
+                        secs, m = fut.result()
+                        done[s] = SeedFit(s, seed_model_path(rdir, s), secs, m, trained=True)
+                except (KeyboardInterrupt, SystemExit):  # interrupted: stop the workers now
+                    lvadcore.workers.stop(pool)
+                    raise
+    else:
+        for s in pending:
+            secs, m = _seed_fit(
+                x,
+                y,
+                model_config,
+                dataclasses.replace(cfg, seed=s),
+                seed_model_path(rdir, s),
+                infos[s],
+                progress,
+            )
+            done[s] = SeedFit(s, seed_model_path(rdir, s), secs, m, trained=True)
+    return [done[s] for s in seeds]
+
+
+def _seed_fit(
+    x: NDArray[np.float32],
+    y: NDArray[np.float32],
+    model_config: CnnConfig | None,
+    cfg: TrainConfig,
+    path: Path,
+    info: dict[str, Any],
+    progress: bool = False,
+) -> tuple[float, dict[str, float]]:
+    from lvadcore import export
+
+    res = fit(x, y, model_config, cfg, progress=progress, desc=f"seed {cfg.seed}")
+    info = {**info, "final_seconds": res.seconds}
+    m = agreement(_exported_estimates(res.model, x, path, info), y)
+    export.save(res.model, path, train_info={**info, "final_fit": m})  # the same weights, with the fit
+    return res.seconds, m
+
+
+def _seed_task(
+    xpath: str,
+    y: NDArray[np.float32],
+    model_config: CnnConfig | None,
+    cfg: TrainConfig,
+    path: Path,
+    info: dict[str, Any],
+) -> tuple[float, dict[str, float]]:
+    """One seed's member in a worker process (the same as `_seed_fit` in the parent)."""
+    return _seed_fit(np.asarray(np.load(xpath, mmap_mode="r")), y, model_config, cfg, path, info)
+
+
+def _final_key(
+    x: NDArray[np.float32], y: NDArray[np.float32], model_config: CnnConfig | None, cfg: TrainConfig
+) -> str:
+    """Digest of what a final fit's weights depend on: the settings, the windows and their labels."""
+    h = hashlib.blake2b(digest_size=16)
+    settings = {"train": dataclasses.asdict(cfg), "model": (model_config or CnnConfig()).to_dict()}
+    h.update(json.dumps(settings, sort_keys=True, default=str).encode())
+    for a in (x, y):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def _load_member(path: Path, key: str) -> tuple[float, dict[str, float]] | None:
+    """An earlier member's (seconds, fit) when `path` holds a model saved under `key`, else None."""
+    from lvadcore import export
+
+    try:
+        _, meta = export.read_safetensors(path)
+        info = json.loads(meta.get("train_info", "{}"))
+        if info.get("final_key") != key:
+            return None
+        return float(info["final_seconds"]), {k: float(v) for k, v in info["final_fit"].items()}
+    except (OSError, ValueError, KeyError, TypeError, LvadError):
+        return None
 
 
 def distinct_rows(x: NDArray[np.float32], y: NDArray[np.float32]) -> NDArray[np.int64]:
@@ -741,13 +897,16 @@ __all__ = [
     "ENGINES",
     "CvResult",
     "FitResult",
+    "SeedFit",
     "TrainConfig",
     "cross_validate",
     "fit",
+    "fit_seeds",
     "fold_model_paths",
     "fold_workers",
     "make_folds",
     "predict",
     "resolved_engine",
+    "seed_model_path",
     "state_digest",
 ]

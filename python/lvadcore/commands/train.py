@@ -98,8 +98,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=int,
         default=1,
         metavar="N",
-        help="processes that train CV folds at once, each with threads / N torch threads "
-        "(1, the default: folds one after another; 0: one per thread)",
+        help="processes that train CV folds (or --final-seeds) at once, each with threads / N torch "
+        "threads (1, the default: one after another; 0: one per thread)",
     )
     parser.add_argument(
         "--t-pump-on",
@@ -110,12 +110,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--no-final", action="store_true", help="skip the final model on all data")
     parser.add_argument(
+        "--final-seeds",
+        type=_seed_list,
+        default=None,
+        metavar="S,S,...",
+        help="seeds of the final model (default: --seed); two or more train one network per seed on "
+        "all data (in OUT/seeds, --workers at once) and write model.safetensors as their ensemble, "
+        "the mean of the members' estimates",
+    )
+    parser.add_argument(
         "--ensemble",
         action="store_true",
         help="also write ensemble.safetensors, the mean of the CV fold models (kept in DIR/folds, as "
         "with --resume); lvadcore evaluate and the closed loop take it like a one-network file",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def _seed_list(text: str) -> list[int]:
+    """argparse type of --final-seeds: distinct integers separated by commas."""
+    try:
+        seeds = [int(v) for v in text.split(",")]
+    except ValueError:
+        seeds = []
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise argparse.ArgumentTypeError(
+            f"invalid value for 'final_seeds': {text!r} (allowed: distinct integers separated by commas)"
+        )
+    return seeds
 
 
 def _log(out: Path) -> logging.Logger:
@@ -152,7 +174,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         from lvadcore import export
         from lvadcore.metrics import agreement, table
-        from lvadcore.train import TrainConfig, cross_validate, fit, fold_workers, predict
+        from lvadcore.train import TrainConfig, cross_validate, fit, fit_seeds, fold_workers, predict
     except ImportError as e:
         raise InvalidValueError(
             f"lvadcore train needs torch and safetensors ({e}); install them: pip install 'lvadcore[train]'",
@@ -173,7 +195,17 @@ def run(args: argparse.Namespace) -> int:
             value="set",
             allowed="with --cv random|patient",
         )
+    final_seeds = args.final_seeds or [args.seed]
+    if args.final_seeds and args.no_final:
+        raise InvalidValueError(
+            f"invalid value for 'final_seeds': {','.join(map(str, args.final_seeds))} with --no-final "
+            "(allowed: without --no-final, which skips the final model)",
+            field="final_seeds",
+            value=",".join(map(str, args.final_seeds)),
+            allowed="without --no-final",
+        )
     workers, per_worker = fold_workers(args.workers, args.folds if args.cv != "none" else 1, args.threads)
+    seed_workers, seed_threads = fold_workers(args.workers, len(final_seeds), args.threads)
     cfg = TrainConfig(
         iterations=args.iterations,
         batch_size=args.batch_size,
@@ -286,7 +318,36 @@ def run(args: argparse.Namespace) -> int:
         )
         print(df.to_string(float_format=lambda v: f"{v:.3f}"))
         info["cv"] = {"mode": args.cv, "folds": args.folds, "average": avg, "per_fold": res.fold_metrics}
-    if not args.no_final:
+    if not args.no_final and len(final_seeds) > 1:
+        log.info("final model: %d seeds (%s), %d at a time", len(final_seeds), args.final_seeds, seed_workers)
+        members = fit_seeds(
+            windows.x,
+            windows.y,
+            final_seeds,
+            out / "seeds",
+            config=dataclasses.replace(cfg, threads=seed_threads),
+            workers=seed_workers,
+            resume=args.resume,
+            train_info=info,
+            progress=not args.no_progress,
+        )
+        for mem in members:
+            log.info(
+                "seed %d (%s, %.0f s, training-set RMSE %.3f): %s",
+                mem.seed,
+                "trained" if mem.trained else "reused",
+                mem.seconds,
+                mem.fit["rmse"],
+                mem.path,
+            )
+        info["final_seeds"] = final_seeds
+        info["final_members"] = [{"seed": m.seed, "seconds": m.seconds, "fit": m.fit} for m in members]
+        digest = export.save_ensemble([m.path for m in members], out / "model.safetensors", train_info=info)
+        log.info(
+            "final model: ensemble of %d seeds: %s sha256 %s", len(members), out / "model.safetensors", digest
+        )
+    elif not args.no_final:
+        cfg = dataclasses.replace(cfg, seed=final_seeds[0])
         res_final = fit(windows.x, windows.y, config=cfg, progress=not args.no_progress, desc="final model")
         fit_metrics = agreement(predict(res_final.model, windows.x), windows.y)
         info["final_fit"] = fit_metrics
