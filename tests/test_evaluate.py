@@ -102,6 +102,28 @@ def test_unseen_checks(model: Path, tmp_path: Path) -> None:
         _check_unseen(make_cohort(2, seed=3), model, None, 3)
 
 
+def test_unseen_checks_read_every_training_cohort_the_model_names(model: Path, tmp_path: Path) -> None:
+    """A multi-cohort model (train_info data a list, as `lvadcore train --data A B` writes) is checked
+    against each named directory that exists here and against its recorded cohort seeds, which hold
+    where the directories are absent (the shipped model on a user's machine)."""
+    from lvadcore.export import save_ensemble
+
+    train = _fake_training_dir(tmp_path / "train", seed=7, recorded_seed=7)
+    info = {"data": [str(train), str(tmp_path / "absent")], "cohort_seeds": [5, 6]}
+    ens = tmp_path / "ens.safetensors"
+    save_ensemble([model], ens, train_info=info)
+    for seed in (5, 6, 7):
+        with pytest.raises(InvalidValueError, match="seed"):
+            _check_unseen(make_cohort(2, seed=seed), ens, None, None)
+    checked = _check_unseen(make_cohort(2, seed=8), ens, None, None)
+    assert checked["train_seeds"] == [5, 6, 7] and checked["source"] == "model train_info"
+    assert checked["train_data"] == str(train)
+    # Recorded seeds alone (no directory here) replace the default training seed.
+    only_seeds = tmp_path / "seeds.safetensors"
+    save_ensemble([model], only_seeds, train_info={"data": [str(tmp_path / "absent")], "cohort_seeds": [4]})
+    assert _check_unseen(make_cohort(2, seed=1), only_seeds, None, None)["train_seeds"] == [4]
+
+
 def test_bad_arguments_are_typed(model: Path) -> None:
     with pytest.raises(UnknownNameError):
         evaluate(model, n_patients=1, scenarios="nope", protocol=SHORT, progress=False)

@@ -196,16 +196,23 @@ def training_cohort(train_data: str | Path) -> Cohort:
     return Cohort(values, cfg.get("seed"), float(cfg.get("spread", 0.0)), str(cfg.get("preset", "default")))
 
 
-def _model_train_data(model: Path) -> Path | None:
-    """The training dataset a CNN file names in its train_info, when that directory exists here."""
+def _model_training(model: Path) -> tuple[list[Path], set[int]]:
+    """What a CNN file's train_info says of its training cohorts: the dataset directories it names
+    (one, or a list for a multi-cohort fit) that exist here, and the cohort seeds it records
+    (`cohort_seeds`, written by `lvadcore train`), so the check holds where the data are absent."""
     try:
         meta = _core.CnnModel(str(model)).metadata
-        data = json.loads(meta.get("train_info", "{}")).get("data")
+        info = json.loads(meta.get("train_info", "{}"))
     except (ValueError, AttributeError):
-        return None
-    if isinstance(data, str) and (Path(data) / "manifest.json").is_file():
-        return Path(data)
-    return None
+        return [], set()
+    if not isinstance(info, dict):
+        return [], set()
+    data = info.get("data")
+    named = [data] if isinstance(data, str) else data if isinstance(data, list) else []
+    dirs = [Path(d) for d in named if isinstance(d, str) and (Path(d) / "manifest.json").is_file()]
+    recorded = info.get("cohort_seeds")
+    seeds = {int(v) for v in recorded if isinstance(v, int)} if isinstance(recorded, list) else set()
+    return dirs, seeds
 
 
 def _check_unseen(
@@ -213,12 +220,15 @@ def _check_unseen(
 ) -> dict[str, Any]:
     """Refuse a test cohort that shares the training seed or a patient; returns what was checked."""
     source = "train_data"
-    data = Path(train_data) if train_data is not None else _model_train_data(model)
-    if train_data is None and data is not None:
+    named, seeds = _model_training(model)
+    dirs = [Path(train_data)] if train_data is not None else named
+    if train_data is None and (dirs or seeds):
         source = "model train_info"
-    checked: dict[str, Any] = {"train_data": str(data) if data else None, "source": source}
-    seeds: set[int] = set()
-    if data is not None:
+    checked: dict[str, Any] = {
+        "train_data": (str(dirs[0]) if len(dirs) == 1 else [str(d) for d in dirs]) if dirs else None,
+        "source": source,
+    }
+    for data in dirs:
         train = training_cohort(data)
         check_disjoint(train, test)
         if train.seed is not None:

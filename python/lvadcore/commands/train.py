@@ -140,6 +140,21 @@ def _seed_list(text: str) -> list[int]:
     return seeds
 
 
+def _cohort_seeds(data: list[str]) -> list[int]:
+    """The cohort seed each training directory's manifest.json records (those that record one)."""
+    seeds = []
+    for d in data:
+        try:
+            seed = json.loads((Path(d) / "manifest.json").read_text(encoding="utf-8"))["config"]["cohort"][
+                "seed"
+            ]
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        if isinstance(seed, int) and not isinstance(seed, bool):
+            seeds.append(seed)
+    return seeds
+
+
 def _log(out: Path) -> logging.Logger:
     log = logging.getLogger("lvadcore.train")
     log.setLevel(logging.INFO)
@@ -241,6 +256,9 @@ def run(args: argparse.Namespace) -> int:
         log.info("CV folds: %d at a time, %d torch thread(s) each", workers, per_worker)
     info: dict[str, Any] = {
         "seed": args.seed,
+        # The training cohorts' seeds, so that `lvadcore evaluate` refuses them as test seeds even
+        # where the data directories are absent (the shipped model).
+        "cohort_seeds": _cohort_seeds(args.data),
         "data": str(Path(args.data[0]).resolve())
         if len(args.data) == 1
         else [str(Path(d).resolve()) for d in args.data],
