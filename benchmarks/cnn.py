@@ -1,7 +1,9 @@
-"""Benchmark: Rust CNN inference per window (issue 4 target: <= 50 us), with the shipped default
-model on real pump-flow windows, median of >= 5 repeats of 2000 windows. Prints figures only.
+"""Benchmark: Rust CNN inference per window (issue 4 target: <= 50 us per network), with the shipped
+default model (or --model FILE) on real pump-flow windows, median of >= 5 repeats of 2000 windows.
+An ensemble file runs each of its networks on every window: the figures are per estimate (all
+members) and per network (that divided by the member count). Prints figures only.
 
-    python benchmarks/cnn.py [--repeats 7] [--windows 2000] [--json FILE|-]
+    python benchmarks/cnn.py [--model FILE] [--repeats 7] [--windows 2000] [--json FILE|-]
 """
 
 from __future__ import annotations
@@ -23,8 +25,9 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--windows", type=int, default=2000)
     ap.add_argument("--json", metavar="FILE", help="write the figures as JSON ('-': stdout, no table)")
+    ap.add_argument("--model", metavar="FILE", help="weights file (default: the shipped model)")
     args = ap.parse_args()
-    path = resources.files("lvadcore") / "data" / "default_cnn.safetensors"
+    path = args.model or resources.files("lvadcore") / "data" / "default_cnn.safetensors"
     model = _core.CnnModel(str(path))
     out = _core.simulate(_core.preset_values("default"), [(0.0, 2600.0)], 40.0)
     q = np.asarray(out["channels"])[[c for c, _ in _core.channels()].index("q_p")]
@@ -43,13 +46,16 @@ def main() -> None:
         "windows": len(windows),
         "repeats": args.repeats,
         "input_length": model.input_length,
+        "members": model.members,
+        "median_us_per_network": statistics.median(per) / model.members,
         "load": os.getloadavg()[0],
     }
     if emit(args.json, row):
         return
     print(
-        f"Rust CNN inference ({model.input_length} samples, default model): median {row['median_us']:.1f} us "
-        f"per window (min {row['min_us']:.1f}, max {row['max_us']:.1f}) over {len(windows)} windows x "
+        f"Rust CNN inference ({model.input_length} samples, {model.members} network(s)): median "
+        f"{row['median_us']:.1f} us per window (min {row['min_us']:.1f}, max {row['max_us']:.1f}), "
+        f"{row['median_us_per_network']:.1f} us per network, over {len(windows)} windows x "
         f"{args.repeats}; load {row['load']:.1f}"
     )
 

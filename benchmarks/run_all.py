@@ -184,7 +184,9 @@ def rows(res: dict[str, Any]) -> list[list[str]]:
                 _fmt(cnn["min_us"]),
                 _fmt(cnn["max_us"]),
                 "us",
-                "",
+                # Older saved runs (--from-json) predate the member count: one network.
+                f"{cnn.get('members', 1)} network(s): "
+                f"{_fmt(cnn.get('median_us_per_network', cnn['median_us']))} us each",
                 load("cnn"),
             ]
         )

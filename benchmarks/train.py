@@ -197,7 +197,7 @@ def main() -> None:
     it_per_epoch = wpr * FULL_RUNS * (FOLDS - 1) / FOLDS / args.batch_size
     windows = np.random.default_rng(0).normal(4.0, 1.0, size=(1000, 600))
     path = export.DEFAULT_MODEL
-    cnn = export.NumpyCnn.load(path)
+    cnn = export.load_numpy(path)
     t0 = time.perf_counter()
     cnn.predict(windows)
     numpy_us = (time.perf_counter() - t0) / 1000 * 1e6

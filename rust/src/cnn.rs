@@ -1546,7 +1546,9 @@ mod tests {
         );
         let fast = Cnn::load(std::path::Path::new(path)).unwrap();
         let mut portable = fast.clone();
-        portable.nets[0].simd = Simd::Portable;
+        for net in &mut portable.nets {
+            net.simd = Simd::Portable;
+        }
         let (mut wf, mut wp) = (fast.workspace(), portable.workspace());
         let mut worst: f64 = 0.0;
         for w in 0..30 {
