@@ -1,27 +1,46 @@
 #!/usr/bin/env bash
-# Regenerate python/lvadcore/data/default_cnn.safetensors, the CNN that ships with lvadcore.
+# Regenerate python/lvadcore/data/default_cnn.safetensors, the CNN that ships with lvadcore, and its
+# conformal calibration (default_cnn.conformal.json).
 #
 #   scripts/train_default_model.sh
 #
-# Data: two training cohorts of the default preset (100 patients, seed 1, the six scenarios, training
-# protocol): the paper's speeds 2000/2600/3000/3400 rpm and the intermediate 2200/2400/2800/3200 rpm
-# (about 4 min each on 2 cores), generated when missing. Training: the paper's settings (1000 Adam
-# iterations, batch 1102, lr 1e-3, seed 0, 2 threads; about 10 min). With the same thread count the
-# file is reproduced bit for bit (its metadata carries the checksum and the training info).
+# Data: 300 patients of the default preset at the paper's four speeds (2000/2600/3000/3400 rpm), the
+# six scenarios, the training protocol: out/train-100 (100 patients, seed 1: the training cohort of
+# `lvadcore reproduce --full`) and out/train-200-seed2 (200 patients, seed 2, disjoint from the first),
+# generated when missing (7200 runs: 10 min on 2 cores, the two cohorts side by side, 2026-12-21).
+# Training: `lvadcore train --cv none --final-seeds 0,1`: two networks, seeds 0 and 1, each on every
+# distinct window (dedupe) with Adam, batch 1102, 2000 iterations, cosine learning rate from 3e-3,
+# bf16 autocast, one torch thread each, side by side: 18 min on a 2-core host with AVX-512 BF16 or
+# AMX (2026-12-14), 72 min on one without (2026-12-21: 4303 and 4220 s). The shipped file is their
+# ensemble (the mean of the two estimates). With the same thread count, torch version and CPU type
+# each member is reproduced bit for bit; its metadata carries its checksum, seed, settings and
+# training-set fit, and the ensemble's the training cohorts' seeds (checked by lvadcore evaluate).
+# Calibration: split-conformal 90 % intervals on out/test-30 (30 patients, seed 1001, disjoint from
+# out/train-100; the held-out cohort of docs/reliability.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 LVADCORE=${LVADCORE:-.venv/bin/lvadcore}
-PY=${PY:-.venv/bin/python}
 DATA_A=${DATA_A:-out/train-100}
-DATA_B=${DATA_B:-out/train-100-mid}
+DATA_B=${DATA_B:-out/train-200-seed2}
+TEST=${TEST:-out/test-30}
+OUT=${OUT:-out/default-model}
+SPEEDS=2000,2600,3000,3400
 
 if [[ ! -f "$DATA_A/runs.parquet" ]]; then
-  "$LVADCORE" cohort --patients 100 --seed 1 --speeds 2000,2600,3000,3400 --scenarios all \
-    --protocol training --out "$DATA_A"
+  "$LVADCORE" cohort --patients 100 --seed 1 --speeds "$SPEEDS" --scenarios all --protocol training \
+    --no-figures --out "$DATA_A"
 fi
 if [[ ! -f "$DATA_B/runs.parquet" ]]; then
-  "$LVADCORE" cohort --patients 100 --seed 1 --speeds 2200,2400,2800,3200 --scenarios all \
-    --protocol training --out "$DATA_B"
+  "$LVADCORE" cohort --patients 200 --seed 2 --speeds "$SPEEDS" --scenarios all --protocol training \
+    --no-figures --out "$DATA_B" --disjoint-from "$DATA_A"
 fi
-"$PY" scripts/train_default_model.py "$DATA_A" "$DATA_B" python/lvadcore/data/default_cnn.safetensors
-ls -l python/lvadcore/data/default_cnn.safetensors
+if [[ ! -f "$TEST/runs.parquet" ]]; then
+  "$LVADCORE" cohort --patients 30 --seed 1001 --protocol paper --no-figures --out "$TEST" \
+    --disjoint-from "$DATA_A"
+fi
+"$LVADCORE" train --data "$DATA_A" "$DATA_B" --cv none --final-seeds 0,1 --workers 2 --threads 2 \
+  --iterations 2000 --precision bf16 --resume --no-progress --out "$OUT"
+cp "$OUT/model.safetensors" python/lvadcore/data/default_cnn.safetensors
+"$LVADCORE" conformal --model python/lvadcore/data/default_cnn.safetensors --data "$TEST" --alpha 0.1 \
+  --out "$OUT/conformal" --save python/lvadcore/data/default_cnn.conformal.json
+ls -l python/lvadcore/data/default_cnn.safetensors python/lvadcore/data/default_cnn.conformal.json

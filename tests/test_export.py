@@ -126,13 +126,15 @@ def test_checks_on_load(exported: tuple[PreloadCnn, Path], tmp_path: Path) -> No
 
 
 def test_default_model_ships_and_runs() -> None:
-    from lvadcore.export import DEFAULT_MODEL
+    from lvadcore.export import DEFAULT_MODEL, NumpyEnsemble, load_numpy
 
     assert DEFAULT_MODEL.is_file(), "python/lvadcore/data/default_cnn.safetensors must ship"
-    cnn = NumpyCnn.load(DEFAULT_MODEL)
+    cnn = load_numpy(DEFAULT_MODEL)
     y = cnn.predict(_windows(8))
     assert y.shape == (8,) and np.all(np.isfinite(y))
-    assert DEFAULT_MODEL.stat().st_size < 200_000
+    # Small: under 200 kB per network (171 kB each for the Fig. 3 network in float32).
+    networks = len(cnn.members) if isinstance(cnn, NumpyEnsemble) else 1
+    assert DEFAULT_MODEL.stat().st_size < 200_000 * networks
 
 
 def test_rust_matches_torch_and_numpy(exported: tuple[PreloadCnn, Path]) -> None:
@@ -188,7 +190,10 @@ def test_estimate_runs_without_torch(tmp_path: Path) -> None:
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(proc.stdout)
-    assert doc["engine"] == "NumpyCnn" and doc["overall"]["n"] >= 10
+    from lvadcore.export import DEFAULT_MODEL, load_numpy
+
+    # The shipped model's numpy engine: NumpyEnsemble for the two-network seed ensemble.
+    assert doc["engine"] == type(load_numpy(DEFAULT_MODEL)).__name__ and doc["overall"]["n"] >= 10
     assert np.isfinite(doc["overall"]["rmse"])
     est = pd.read_csv(tmp_path / "est.csv")
     assert {"estimated", "measured", "run_id", "t_peak"} <= set(est.columns)
