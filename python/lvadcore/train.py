@@ -18,6 +18,7 @@ of near-equal size with `numpy.array_split`.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -344,16 +345,12 @@ def fit_seeds(
             done[s] = SeedFit(s, seed_model_path(rdir, s), reused[0], reused[1], trained=False)
     pending = [s for s in seeds if s not in done]
     if workers > 1 and len(pending) > 1:
-        import tempfile
-
-        with tempfile.TemporaryDirectory(prefix="lvadcore-seeds-") as tmp:
-            xpath = Path(tmp) / "x.npy"
-            np.save(xpath, np.ascontiguousarray(x, dtype=np.float32))
+        with _mapped_windows(x, "lvadcore-seeds-") as xpath:
             with lvadcore.workers.pool(min(workers, len(pending))) as pool:
                 futures = {
                     s: pool.submit(
                         _seed_task,
-                        str(xpath),
+                        xpath,
                         np.asarray(y),
                         model_config,
                         dataclasses.replace(cfg, seed=s),
@@ -396,9 +393,8 @@ def _seed_fit(
     from lvadcore import export
 
     res = fit(x, y, model_config, cfg, progress=progress, desc=f"seed {cfg.seed}")
-    info = {**info, "final_seconds": res.seconds}
-    m = agreement(_exported_estimates(res.model, x, path, info), y)
-    export.save(res.model, path, train_info={**info, "final_fit": m})  # the same weights, with the fit
+    m = agreement(predict(res.model, x, engine="rust"), y)
+    export.save(res.model, path, train_info={**info, "final_seconds": res.seconds, "final_fit": m})
     return res.seconds, m
 
 
@@ -418,12 +414,8 @@ def _final_key(
     x: NDArray[np.float32], y: NDArray[np.float32], model_config: CnnConfig | None, cfg: TrainConfig
 ) -> str:
     """Digest of what a final fit's weights depend on: the settings, the windows and their labels."""
-    h = hashlib.blake2b(digest_size=16)
     settings = {"train": dataclasses.asdict(cfg), "model": (model_config or CnnConfig()).to_dict()}
-    h.update(json.dumps(settings, sort_keys=True, default=str).encode())
-    for a in (x, y):
-        h.update(np.ascontiguousarray(a).tobytes())
-    return h.hexdigest()
+    return _digest(settings, x, y)
 
 
 def _load_member(path: Path, key: str) -> tuple[float, dict[str, float]] | None:
@@ -704,6 +696,18 @@ def fold_workers(requested: int, folds: int, threads: int) -> tuple[int, int]:
     return n, max(1, threads // n)
 
 
+@contextlib.contextmanager
+def _mapped_windows(x: NDArray[np.float32], prefix: str) -> Iterator[str]:
+    """`x` saved once as a temporary .npy file, for worker processes to memory-map (no copy per
+    task); the file is removed on leaving, an interruption included."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix=prefix) as tmp:
+        xpath = Path(tmp) / "x.npy"
+        np.save(xpath, np.ascontiguousarray(x, dtype=np.float32))
+        yield str(xpath)
+
+
 def _train_folds_parallel(
     windows: Windows,
     todo: list[tuple[NDArray[np.int64], NDArray[np.int64]]],
@@ -721,17 +725,14 @@ def _train_folds_parallel(
     SIGTERM under the CLI, see `cli.exit_on_sigterm`) terminates the workers at once and removes the
     temporary file; a worker whose parent dies by any means (SIGKILL too) exits within a second
     (`lvadcore.workers`) instead of training on unseen."""
-    import tempfile
     from concurrent.futures import FIRST_COMPLETED, Future, wait
 
-    with tempfile.TemporaryDirectory(prefix="lvadcore-cv-") as tmp:
-        xpath = Path(tmp) / "x.npy"
-        np.save(xpath, np.ascontiguousarray(windows.x, dtype=np.float32))
+    with _mapped_windows(windows.x, "lvadcore-cv-") as xpath:
         with lvadcore.workers.pool(workers) as pool:
             futures: dict[Future[tuple[NDArray[np.float64], float]], int] = {
                 pool.submit(
                     _fold_task,
-                    str(xpath),
+                    xpath,
                     np.asarray(windows.y),
                     todo[i][0],
                     todo[i][1],
@@ -829,7 +830,6 @@ _LATER = ("dedupe", "ema")
 
 def _cv_key(windows: Windows, mode: str, folds: int, model_config: CnnConfig | None, cfg: TrainConfig) -> str:
     """Digest of what a CV fold's result depends on: the settings, the windows and their labels."""
-    h = hashlib.blake2b(digest_size=16)
     settings = {
         "mode": mode,
         "folds": folds,
@@ -837,8 +837,14 @@ def _cv_key(windows: Windows, mode: str, folds: int, model_config: CnnConfig | N
         "train": {k: v for k, v in dataclasses.asdict(cfg).items() if not (k in _LATER and not v)},
         "model": (model_config or CnnConfig()).to_dict(),
     }
+    return _digest(settings, windows.x, windows.y, windows.run_id, windows.patient_id)
+
+
+def _digest(settings: dict[str, Any], *arrays: NDArray[Any]) -> str:
+    """BLAKE2b-128 of `settings` (sorted JSON) followed by the bytes of each array (the resume keys)."""
+    h = hashlib.blake2b(digest_size=16)
     h.update(json.dumps(settings, sort_keys=True, default=str).encode())
-    for a in (windows.x, windows.y, windows.run_id, windows.patient_id):
+    for a in arrays:
         h.update(np.ascontiguousarray(a).tobytes())
     return h.hexdigest()
 

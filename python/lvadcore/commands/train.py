@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from lvadcore.errors import InvalidValueError
+from lvadcore.errors import FormatError, InvalidValueError
 
 NAME = "train"
 HELP = "cross-validate the preload CNN on a cohort directory and export a model (needs the 'train' extra)"
@@ -141,14 +141,14 @@ def _seed_list(text: str) -> list[int]:
 
 
 def _cohort_seeds(data: list[str]) -> list[int]:
-    """The cohort seed each training directory's manifest.json records (those that record one)."""
+    """The cohort seed each training directory's manifest records (those that record one)."""
+    from lvadcore.dataset import Dataset
+
     seeds = []
     for d in data:
         try:
-            seed = json.loads((Path(d) / "manifest.json").read_text(encoding="utf-8"))["config"]["cohort"][
-                "seed"
-            ]
-        except (OSError, ValueError, KeyError, TypeError):
+            seed = Dataset(d).manifest["config"]["cohort"]["seed"]
+        except (FormatError, KeyError, TypeError):
             continue
         if isinstance(seed, int) and not isinstance(seed, bool):
             seeds.append(seed)
