@@ -186,7 +186,9 @@ def rows(res: dict[str, Any]) -> list[list[str]]:
                 "us",
                 # Older saved runs (--from-json) predate the member count: one network.
                 f"{cnn.get('members', 1)} network(s): "
-                f"{_fmt(cnn.get('median_us_per_network', cnn['median_us']))} us each",
+                f"{_fmt(cnn.get('median_us_per_network', cnn['median_us']))} us each"
+                # Older saved runs predate the kernel choice.
+                + (f", {cnn['kernels']} kernels" if "kernels" in cnn else ""),
                 load("cnn"),
             ]
         )

@@ -641,6 +641,18 @@ PREDICT_CASES: list[Case] = [
     ),
     ("rust predict list", lambda: _RS.predict([[0.0] * 600]), FormatError, ["windows", "float64"]),
     (
+        "rust load unknown kernels",
+        lambda: _core.CnnModel(str(TINY), kernels="sse9"),
+        UnknownNameError,
+        ["kernels", "sse9", "avx512", "portable"],
+    ),
+    (
+        "rust from_bytes unknown kernels",
+        lambda: _core.CnnModel.from_bytes(TINY.read_bytes(), kernels="AVX2"),
+        UnknownNameError,
+        ["kernels", "AVX2", "avx2"],
+    ),
+    (
         "rust load missing",
         lambda: _core.CnnModel("/nonexistent.safetensors"),
         FormatError,

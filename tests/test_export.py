@@ -154,6 +154,28 @@ def test_rust_matches_torch_and_numpy(exported: tuple[PreloadCnn, Path]) -> None
     assert diff_numpy <= 1e-4
 
 
+def test_every_kernel_set_this_cpu_runs_agrees(exported: tuple[PreloadCnn, Path]) -> None:
+    """AVX-512, AVX2 and portable kernels (those this CPU has) give the same estimates to rounding;
+    `auto` picks the first this CPU runs, and a set it lacks is refused with the ones it runs."""
+    from lvadcore import _core
+    from lvadcore.errors import InvalidValueError
+
+    _, path = exported
+    x = _windows(200, seed=3)
+    runs, refused = {}, []
+    for k in ("avx512", "avx2", "portable"):
+        try:
+            runs[k] = np.asarray(_core.CnnModel(str(path), kernels=k).predict(x))
+        except InvalidValueError as e:
+            assert "kernels" in str(e) and k in str(e) and "portable" in str(e)
+            refused.append(k)
+    assert "portable" in runs and _core.CnnModel(str(path)).kernels == next(iter(runs))
+    for k, y in runs.items():
+        assert _core.CnnModel(str(path), kernels=k).kernels == k
+        assert float(np.max(np.abs(y - runs["portable"]))) <= 1e-4, k
+    print(f"kernels run: {sorted(runs)}; refused on this CPU: {refused}")
+
+
 def test_estimate_runs_without_torch(tmp_path: Path) -> None:
     """`lvadcore estimate` on a cohort directory with torch and safetensors made unimportable."""
     import subprocess

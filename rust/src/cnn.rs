@@ -397,6 +397,42 @@ impl Cnn {
         &self.nets[0].layers
     }
 
+    /// The kernels every member runs (never [`Kernels::Auto`]: the choice it resolved to).
+    #[must_use]
+    pub fn kernels(&self) -> Kernels {
+        self.nets[0].simd.kernels()
+    }
+
+    /// Run every member with `kernels` from now on (`Auto`: the fastest this CPU has, which is
+    /// what loading picks). Asking for kernels this CPU lacks is an error, and changes nothing.
+    pub fn set_kernels(&mut self, kernels: Kernels) -> Result<()> {
+        let simd = match kernels {
+            Kernels::Auto => Simd::detect(),
+            Kernels::Avx512 => Simd::Avx512,
+            Kernels::Avx2 => Simd::Avx2Fma,
+            Kernels::Portable => Simd::Portable,
+        };
+        if !simd.available() {
+            let runs: Vec<&str> = Kernels::NAMES
+                .iter()
+                .copied()
+                .filter(|n| Kernels::parse(n).is_ok_and(Kernels::supported))
+                .collect();
+            return Err(Error::InvalidValue {
+                field: "kernels".into(),
+                value: kernels.name().into(),
+                allowed: format!("what this CPU runs: {}", runs.join(", ")),
+            });
+        }
+        for net in &mut self.nets {
+            if net.simd.registers() != simd.registers() {
+                net.plan = build_plan(&net.layers, net.input_len, simd.registers()).0;
+            }
+            net.simd = simd;
+        }
+        Ok(())
+    }
+
     /// Scratch buffers sized for every member.
     #[must_use]
     pub fn workspace(&self) -> Workspace {
@@ -611,10 +647,18 @@ impl Net {
             }
             None => return Err(fmt_err("checksum", "missing")),
         }
-        let (plan, plan_scratch) = build_plan(&layers, input_len);
+        let simd = Simd::detect();
+        let (plan, plan_scratch) = build_plan(&layers, input_len, simd.registers());
+        // Room for the other register blocking too, so that `Cnn::set_kernels` needs no new
+        // workspace.
+        let other = match simd.registers() {
+            Registers::Sixteen => Registers::ThirtyTwo,
+            Registers::ThirtyTwo => Registers::Sixteen,
+        };
+        let plan_scratch = plan_scratch.max(build_plan(&layers, input_len, other).1);
         Ok(Net {
             plan,
-            simd: Simd::detect(),
+            simd,
             max_scratch: max_scratch.max(plan_scratch),
             layers,
             input_len,
@@ -638,38 +682,130 @@ impl Net {
         for (d, &x) in ws.a.iter_mut().zip(window) {
             *d = ((x - self.in_mean) * inv) as f32;
         }
-        let y = match self.simd {
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: `Simd::detect` picked AVX2 only after checking that this CPU has AVX2 and FMA.
-            Simd::Avx2Fma => unsafe { run_avx2(&self.plan, ws) },
-            // SAFETY: the portable vector type needs no instruction-set extension.
-            Simd::Portable => unsafe { run_plan::<Portable>(&self.plan, ws) },
-        };
+        let y = self.simd.run(&self.plan, ws);
         f64::from(y) * self.out_std + self.out_mean
     }
 }
 
-/// Instruction set of the inference kernels, chosen at load time. Both give the same results up
-/// to rounding: the AVX2 kernels fuse each multiply-add (FMA), the portable ones round the product
-/// and the sum separately; the order of the sums is the same.
+/// Instruction set of the inference kernels: the fastest the CPU has, detected at load
+/// ([`Kernels::Auto`]), or one named by [`Cnn::set_kernels`]. All give the same results up to
+/// rounding: every output sums its taps in the same order; the AVX2 and AVX-512 kernels fuse each
+/// multiply-add (FMA) where the portable ones round the product and the sum separately, and the
+/// fully connected layers add their partial sums across 8 or 16 lanes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Kernels {
+    /// The fastest kernels this CPU runs: AVX-512, then AVX2 + FMA, then portable.
+    Auto,
+    /// 16-lane AVX-512F kernels (x86_64 CPUs with AVX-512F, checked at run time).
+    Avx512,
+    /// 8-lane AVX2 + FMA kernels (x86_64 CPUs with both, checked at run time).
+    Avx2,
+    /// Plain Rust on 8-float arrays, which the compiler vectorises for the baseline target: runs
+    /// everywhere.
+    Portable,
+}
+
+impl Kernels {
+    /// The names [`Kernels::parse`] takes, in order of preference.
+    pub const NAMES: [&'static str; 4] = ["auto", "avx512", "avx2", "portable"];
+
+    /// `auto`, `avx512`, `avx2` or `portable`.
+    pub fn parse(name: &str) -> Result<Self> {
+        match name {
+            "auto" => Ok(Kernels::Auto),
+            "avx512" => Ok(Kernels::Avx512),
+            "avx2" => Ok(Kernels::Avx2),
+            "portable" => Ok(Kernels::Portable),
+            other => Err(Error::UnknownName {
+                kind: "kernels",
+                name: other.to_owned(),
+                known: Kernels::NAMES.join(", "),
+            }),
+        }
+    }
+
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            Kernels::Auto => "auto",
+            Kernels::Avx512 => "avx512",
+            Kernels::Avx2 => "avx2",
+            Kernels::Portable => "portable",
+        }
+    }
+
+    /// Whether this CPU runs these kernels (`auto` and `portable` run everywhere).
+    #[must_use]
+    pub fn supported(self) -> bool {
+        match self {
+            Kernels::Auto | Kernels::Portable => true,
+            Kernels::Avx512 => Simd::Avx512.available(),
+            Kernels::Avx2 => Simd::Avx2Fma.available(),
+        }
+    }
+}
+
+/// The kernels one network runs: a [`Kernels`] choice resolved on this CPU.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Simd {
-    /// 8-lane AVX2 with FMA (x86_64 CPUs that have both, checked at run time).
-    #[cfg(target_arch = "x86_64")]
+    /// 16-lane AVX-512F (FMA is part of AVX-512F).
+    Avx512,
+    /// 8-lane AVX2 with FMA.
     Avx2Fma,
-    /// Plain Rust on 8-float arrays, which the compiler vectorises for the baseline target.
+    /// Plain Rust on 8-float arrays.
     Portable,
 }
 
 impl Simd {
+    /// The fastest kernels this CPU has.
     fn detect() -> Self {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
-                return Simd::Avx2Fma;
-            }
+        [Simd::Avx512, Simd::Avx2Fma]
+            .into_iter()
+            .find(|s| s.available())
+            .unwrap_or(Simd::Portable)
+    }
+
+    fn available(self) -> bool {
+        match self {
+            #[cfg(target_arch = "x86_64")]
+            Simd::Avx512 => is_x86_feature_detected!("avx512f"),
+            #[cfg(target_arch = "x86_64")]
+            Simd::Avx2Fma => is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma"),
+            #[cfg(not(target_arch = "x86_64"))]
+            Simd::Avx512 | Simd::Avx2Fma => false,
+            Simd::Portable => true,
         }
-        Simd::Portable
+    }
+
+    fn registers(self) -> Registers {
+        match self {
+            Simd::Avx512 => Registers::ThirtyTwo,
+            Simd::Avx2Fma | Simd::Portable => Registers::Sixteen,
+        }
+    }
+
+    fn kernels(self) -> Kernels {
+        match self {
+            Simd::Avx512 => Kernels::Avx512,
+            Simd::Avx2Fma => Kernels::Avx2,
+            Simd::Portable => Kernels::Portable,
+        }
+    }
+
+    /// Run `plan` on the normalised input in `ws.a` with these kernels.
+    fn run(self, plan: &[Op], ws: &mut Workspace) -> f32 {
+        // A `Simd` other than `Portable` is only made where `available()` said so: `Simd::detect`
+        // and `Cnn::set_kernels` check it; this re-check costs a cached flag read per network.
+        match self {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: this CPU has AVX-512F (checked just now).
+            Simd::Avx512 if self.available() => unsafe { run_avx512(plan, ws) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: this CPU has AVX2 and FMA (checked just now).
+            Simd::Avx2Fma if self.available() => unsafe { run_avx2(plan, ws) },
+            // SAFETY: the portable vector type needs no instruction-set extension.
+            _ => unsafe { run_plan::<Portable>(plan, ws) },
+        }
     }
 }
 
@@ -692,12 +828,36 @@ struct Block {
     nv: usize,
 }
 
-/// Vectors of positions per tile for a block of `co` output channels (at most 12 accumulators).
-fn vectors_for(co: usize) -> usize {
-    match co {
-        1 | 2 => 4,
-        3 | 4 => 3,
-        _ => 2,
+/// Vector registers of an instruction set: how many accumulators a register block may hold.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Registers {
+    /// 16 (AVX2; the portable type compiles to SSE or AVX2): at most 12 accumulators, 6 channels.
+    Sixteen,
+    /// 32 (AVX-512): at most 24 accumulators, 10 channels.
+    ThirtyTwo,
+}
+
+impl Registers {
+    /// Most output channels per register block.
+    fn max_co(self) -> usize {
+        match self {
+            Registers::Sixteen => 6,
+            Registers::ThirtyTwo => MAX_BLOCK_CO,
+        }
+    }
+
+    /// Vectors of positions per tile for a block of `co` output channels.
+    fn vectors_for(self, co: usize) -> usize {
+        // AVX-512's 32 registers take one step more per row: 1-4 channels at 4 vectors, 5-7 at
+        // 3. Wider tiles did not help on the default model (Skylake-SP, 2026-12-21: 3-4 channels
+        // at 6 vectors measured no faster than at 4).
+        let wide = usize::from(self == Registers::ThirtyTwo);
+        match co {
+            1 | 2 => 4,
+            3 | 4 => 3 + wide,
+            5..=7 => 2 + wide,
+            _ => 2,
+        }
     }
 }
 
@@ -738,14 +898,16 @@ struct LinearPlan {
     slope: Option<f32>,
 }
 
-/// Most output channels per register block.
-const MAX_BLOCK_CO: usize = 6;
-/// Lanes of every vector type below.
+/// Most output channels per register block (of any [`Registers`]).
+const MAX_BLOCK_CO: usize = 10;
+/// Lanes of the portable vector type (and of AVX2).
 const LANES: usize = 8;
+/// Most lanes of any vector type below (AVX-512): plans leave room for tiles this wide.
+const MAX_LANES: usize = 16;
 
 /// The executed stack of `layers` (activations fused into the layer before them) and the scratch
 /// length the convolutions need.
-fn build_plan(layers: &[Layer], input_len: usize) -> (Vec<Op>, usize) {
+fn build_plan(layers: &[Layer], input_len: usize, regs: Registers) -> (Vec<Op>, usize) {
     let mut plan: Vec<Op> = Vec::with_capacity(layers.len());
     let mut scratch = 0usize;
     let mut len = input_len;
@@ -781,7 +943,7 @@ fn build_plan(layers: &[Layer], input_len: usize) -> (Vec<Op>, usize) {
                 }
                 let out_len = conv_len / pool;
                 let phases = stride * pool;
-                let nblocks = cout.div_ceil(MAX_BLOCK_CO);
+                let nblocks = cout.div_ceil(regs.max_co());
                 let per = cout.div_ceil(nblocks);
                 let blocks: Vec<Block> = (0..nblocks)
                     .map(|i| {
@@ -790,7 +952,7 @@ fn build_plan(layers: &[Layer], input_len: usize) -> (Vec<Op>, usize) {
                         Block {
                             co0,
                             co,
-                            nv: vectors_for(co),
+                            nv: regs.vectors_for(co),
                         }
                     })
                     .filter(|bl| bl.co > 0)
@@ -798,7 +960,7 @@ fn build_plan(layers: &[Layer], input_len: usize) -> (Vec<Op>, usize) {
                 // Every tile reads whole vectors: the last one may run past `out_len`.
                 let span = blocks
                     .iter()
-                    .map(|bl| out_len.div_ceil(bl.nv * LANES) * bl.nv * LANES)
+                    .map(|bl| out_len.div_ceil(bl.nv * MAX_LANES) * bl.nv * MAX_LANES)
                     .max()
                     .unwrap_or(out_len);
                 let reach = ((pool - 1) * stride + k - 1) / phases;
@@ -868,13 +1030,16 @@ fn build_plan(layers: &[Layer], input_len: usize) -> (Vec<Op>, usize) {
     (plan, scratch)
 }
 
-/// An 8-lane float vector.
+/// A float vector of `LANES` lanes.
 ///
 /// # Safety
 ///
 /// Every method may use instructions of the implementing type's instruction set: callers must
-/// know the CPU has it (the portable type needs nothing). Pointers must be valid for 8 floats.
+/// know the CPU has it (the portable type needs nothing). Pointers must be valid for `LANES`
+/// floats.
 trait Vector: Copy {
+    /// Lanes (at most [`MAX_LANES`]).
+    const LANES: usize;
     unsafe fn splat(x: f32) -> Self;
     unsafe fn load(p: *const f32) -> Self;
     unsafe fn store(self, p: *mut f32);
@@ -889,6 +1054,7 @@ trait Vector: Copy {
 struct Portable([f32; LANES]);
 
 impl Vector for Portable {
+    const LANES: usize = LANES;
     #[inline(always)]
     unsafe fn splat(x: f32) -> Self {
         Portable([x; LANES])
@@ -942,6 +1108,7 @@ mod avx2 {
     // SAFETY (for every method): the caller guarantees AVX2 and FMA (the trait's contract) and,
     // for loads and stores, that the pointer is valid for 8 floats.
     impl super::Vector for Avx2 {
+        const LANES: usize = 8;
         #[inline(always)]
         unsafe fn splat(x: f32) -> Self {
             // SAFETY: AVX is present (trait contract).
@@ -973,6 +1140,65 @@ mod avx2 {
             Avx2(unsafe { _mm256_max_ps(self.0, o.0) })
         }
     }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::{
+        __m512, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_max_ps, _mm512_mul_ps, _mm512_set1_ps,
+        _mm512_storeu_ps,
+    };
+
+    #[derive(Clone, Copy)]
+    pub(super) struct Avx512(__m512);
+
+    // SAFETY (for every method): the caller guarantees AVX-512F (the trait's contract) and, for
+    // loads and stores, that the pointer is valid for 16 floats.
+    impl super::Vector for Avx512 {
+        const LANES: usize = 16;
+        #[inline(always)]
+        unsafe fn splat(x: f32) -> Self {
+            // SAFETY: AVX-512F is present (trait contract).
+            Avx512(unsafe { _mm512_set1_ps(x) })
+        }
+        #[inline(always)]
+        unsafe fn load(p: *const f32) -> Self {
+            // SAFETY: AVX-512F is present and `p` is valid for 16 floats (trait contract).
+            Avx512(unsafe { _mm512_loadu_ps(p) })
+        }
+        #[inline(always)]
+        unsafe fn store(self, p: *mut f32) {
+            // SAFETY: AVX-512F is present and `p` is valid for 16 floats (trait contract).
+            unsafe { _mm512_storeu_ps(p, self.0) }
+        }
+        #[inline(always)]
+        unsafe fn mul_add(self, a: Self, b: Self) -> Self {
+            // SAFETY: AVX-512F is present (trait contract).
+            Avx512(unsafe { _mm512_fmadd_ps(self.0, a.0, b.0) })
+        }
+        #[inline(always)]
+        unsafe fn leaky(self, slope: Self) -> Self {
+            // SAFETY: AVX-512F is present (trait contract).
+            Avx512(unsafe { _mm512_max_ps(self.0, _mm512_mul_ps(self.0, slope.0)) })
+        }
+        #[inline(always)]
+        unsafe fn max(self, o: Self) -> Self {
+            // SAFETY: AVX-512F is present (trait contract).
+            Avx512(unsafe { _mm512_max_ps(self.0, o.0) })
+        }
+    }
+}
+
+/// The whole forward pass with AVX-512F kernels.
+///
+/// # Safety
+///
+/// The CPU must support AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2,fma")]
+unsafe fn run_avx512(plan: &[Op], ws: &mut Workspace) -> f32 {
+    // SAFETY: the caller guarantees AVX-512F, the instruction set of `Avx512`.
+    unsafe { run_plan::<avx512::Avx512>(plan, ws) }
 }
 
 /// The whole forward pass with AVX2 + FMA kernels.
@@ -1103,8 +1329,20 @@ unsafe fn conv<V: Vector>(c: &ConvPlan, x: &[f32], scratch: &mut [f32], out: &mu
             (3, 3) => unsafe { conv_block::<V, 3, 3>(args) },
             (4, 3) => unsafe { conv_block::<V, 4, 3>(args) },
             (5, 2) => unsafe { conv_block::<V, 5, 2>(args) },
+            (3, 4) => unsafe { conv_block::<V, 3, 4>(args) },
+            (4, 4) => unsafe { conv_block::<V, 4, 4>(args) },
+            (5, 3) => unsafe { conv_block::<V, 5, 3>(args) },
+            (6, 3) => unsafe { conv_block::<V, 6, 3>(args) },
+            (7, 3) => unsafe { conv_block::<V, 7, 3>(args) },
             (6, 2) => unsafe { conv_block::<V, 6, 2>(args) },
-            _ => unreachable!("blocks hold 1 to {MAX_BLOCK_CO} channels"),
+            (7, 2) => unsafe { conv_block::<V, 7, 2>(args) },
+            (8, 2) => unsafe { conv_block::<V, 8, 2>(args) },
+            (9, 2) => unsafe { conv_block::<V, 9, 2>(args) },
+            (10, 2) => unsafe { conv_block::<V, 10, 2>(args) },
+            _ => unreachable!(
+                "no kernel for blocks of {} channels x {} vectors",
+                bl.co, bl.nv
+            ),
         }
     }
 }
@@ -1170,7 +1408,8 @@ type BlockArgs<'a> = (
 unsafe fn conv_block<V: Vector, const CO: usize, const NV: usize>(
     (xs, taps, w, bias, slope, out, out_len, co0, pool): BlockArgs<'_>,
 ) {
-    let tw = NV * LANES;
+    let lanes = V::LANES;
+    let tw = NV * lanes;
     let tiles = out_len.div_ceil(tw);
     let max_tap = taps.iter().copied().max().unwrap_or(0);
     let nk = taps.len() / pool.max(1);
@@ -1183,7 +1422,7 @@ unsafe fn conv_block<V: Vector, const CO: usize, const NV: usize>(
     for tile in 0..tiles {
         let t0 = tile * tw;
         // SAFETY: the vector instructions are available (caller's contract, see `run_plan`);
-        // reads are at `off + t0 + v LANES + 0..LANES <= max_tap + tiles tw <= xs.len()` and
+        // reads are at `off + t0 + v lanes + 0..lanes <= max_tap + tiles tw <= xs.len()` and
         // `c CO + co < nk CO == w.len()`, both asserted above.
         let acc = unsafe {
             let mut best = [[V::splat(0.0); NV]; CO];
@@ -1196,7 +1435,7 @@ unsafe fn conv_block<V: Vector, const CO: usize, const NV: usize>(
                     let p = xp.add(off + t0);
                     let mut xv = [V::splat(0.0); NV];
                     for (v, x) in xv.iter_mut().enumerate() {
-                        *x = V::load(p.add(v * LANES));
+                        *x = V::load(p.add(v * lanes));
                     }
                     let wc = wp.add(c * CO);
                     for (co, a) in acc.iter_mut().enumerate() {
@@ -1231,14 +1470,14 @@ unsafe fn conv_block<V: Vector, const CO: usize, const NV: usize>(
             let orow = &mut out[(co0 + co) * out_len + t0..(co0 + co) * out_len + t0 + valid];
             if valid == tw {
                 for (v, av) in a.iter().enumerate() {
-                    // SAFETY: `orow` holds `tw = NV LANES` floats; the vector ISA is available.
-                    unsafe { av.store(orow.as_mut_ptr().add(v * LANES)) };
+                    // SAFETY: `orow` holds `tw = NV lanes` floats; the vector ISA is available.
+                    unsafe { av.store(orow.as_mut_ptr().add(v * lanes)) };
                 }
             } else {
-                let mut tmp = [0.0f32; 4 * LANES];
+                let mut tmp = [0.0f32; 6 * MAX_LANES];
                 for (v, av) in a.iter().enumerate() {
-                    // SAFETY: `tmp` holds 4 LANES >= NV LANES floats; the vector ISA is available.
-                    unsafe { av.store(tmp.as_mut_ptr().add(v * LANES)) };
+                    // SAFETY: `tmp` holds 6 MAX_LANES >= NV lanes floats; the vector ISA is available.
+                    unsafe { av.store(tmp.as_mut_ptr().add(v * lanes)) };
                 }
                 orow.copy_from_slice(&tmp[..valid]);
             }
@@ -1285,26 +1524,27 @@ unsafe fn linear_rows<V: Vector, const R: usize>(
     o: usize,
 ) {
     let nin = l.nin;
-    let nv = nin / LANES;
-    let body = nv * LANES;
+    let lanes = V::LANES;
+    let nv = nin / lanes;
+    let body = nv * lanes;
     assert!(x.len() == nin && (o + R) * nin <= l.w.len());
     let wp = l.w.as_ptr();
     let xp = x.as_ptr();
     let mut sums = [0.0f32; R];
     // SAFETY: the vector ISA is available (caller's contract); rows `o + r < o + R` and
-    // `i LANES + LANES <= body <= nin`, so reads stay in `w` and `x` (lengths asserted above).
+    // `i lanes + lanes <= body <= nin`, so reads stay in `w` and `x` (lengths asserted above).
     unsafe {
         let mut acc = [V::splat(0.0); R];
         for i in 0..nv {
-            let xv = V::load(xp.add(i * LANES));
+            let xv = V::load(xp.add(i * lanes));
             for (r, a) in acc.iter_mut().enumerate() {
-                *a = V::load(wp.add((o + r) * nin + i * LANES)).mul_add(xv, *a);
+                *a = V::load(wp.add((o + r) * nin + i * lanes)).mul_add(xv, *a);
             }
         }
         for (a, s) in acc.iter().zip(sums.iter_mut()) {
-            let mut lanes = [0.0f32; LANES];
-            a.store(lanes.as_mut_ptr());
-            *s = lanes.iter().sum();
+            let mut part = [0.0f32; MAX_LANES];
+            a.store(part.as_mut_ptr());
+            *s = part[..lanes].iter().sum();
         }
     }
     for (r, s) in sums.iter().enumerate() {
@@ -1327,7 +1567,7 @@ fn padded_phase_len(len: usize, pad_l: usize, k: usize, stride: usize, out_len: 
 
 #[cfg(test)]
 mod tests {
-    use super::{Cnn, Layer, Simd, Workspace};
+    use super::{Cnn, Kernels, Layer, Simd, Workspace};
 
     /// Deterministic pseudo-random numbers in [-1, 1).
     struct Lcg(u64);
@@ -1476,7 +1716,7 @@ mod tests {
     fn kernels_match_reference_on_every_block_shape() {
         let mut r = Lcg(3);
         let layers = layers(&mut r);
-        let (plan, _) = super::build_plan(&layers, 203);
+        let (plan, _) = super::build_plan(&layers, 203, super::Registers::Sixteen);
         let phases: Vec<(usize, usize, bool)> = plan
             .iter()
             .filter_map(|op| match op {
@@ -1508,32 +1748,48 @@ mod tests {
         check(&layers, 2, &mut r);
     }
 
-    /// Both kernel sets against the reference on random inputs of length `len`.
-    fn check(layers: &[Layer], len: usize, r: &mut Lcg) {
-        let (plan, scratch) = super::build_plan(layers, len);
-        let mut ws = Workspace {
-            a: vec![0.0; 4096],
-            b: vec![0.0; 4096],
-            c: vec![0.0; scratch],
-        };
-        let mut simds = vec![Simd::Portable];
-        if Simd::detect() != Simd::Portable {
-            simds.push(Simd::detect());
+    #[test]
+    fn kernels_match_reference_for_every_channel_count() {
+        // Every block shape of both register blockings: 1 to 2 x MAX_BLOCK_CO + 1 output channels.
+        let mut r = Lcg(11);
+        for cout in 1..=2 * super::MAX_BLOCK_CO + 1 {
+            let layers = vec![
+                conv(&mut r, 2, cout, 5, 1, (2, 2)),
+                Layer::LeakyRelu { slope: 0.1 },
+                Layer::Flatten,
+                linear(&mut r, cout * 97, 1),
+            ];
+            check(&layers, 97, &mut r);
         }
-        for _ in 0..20 {
-            let x: Vec<f32> = (0..len).map(|_| r.next()).collect();
-            let want = reference(layers, &x);
-            for &simd in &simds {
-                ws.a[..len].copy_from_slice(&x);
-                let got = match simd {
-                    #[cfg(target_arch = "x86_64")]
-                    // SAFETY: `Simd::detect` returned AVX2 only where the CPU has AVX2 and FMA.
-                    Simd::Avx2Fma => unsafe { super::run_avx2(&plan, &mut ws) },
-                    // SAFETY: the portable vector type needs no instruction-set extension.
-                    Simd::Portable => unsafe { super::run_plan::<super::Portable>(&plan, &mut ws) },
-                };
-                let err = (f64::from(got) - want).abs();
-                assert!(err < 1e-5 * (1.0 + want.abs()), "{simd:?}: {got} vs {want}");
+    }
+
+    /// Every kernel set this CPU has, on the plans of both register blockings, against the
+    /// reference on random inputs of length `len`.
+    fn check(layers: &[Layer], len: usize, r: &mut Lcg) {
+        // A CPU without AVX-512 (or AVX2) tests the others.
+        let simds: Vec<Simd> = [Simd::Portable, Simd::Avx2Fma, Simd::Avx512]
+            .into_iter()
+            .filter(|s| s.available())
+            .collect();
+        for regs in [super::Registers::Sixteen, super::Registers::ThirtyTwo] {
+            let (plan, scratch) = super::build_plan(layers, len, regs);
+            let mut ws = Workspace {
+                a: vec![0.0; 4096],
+                b: vec![0.0; 4096],
+                c: vec![0.0; scratch],
+            };
+            for _ in 0..20 {
+                let x: Vec<f32> = (0..len).map(|_| r.next()).collect();
+                let want = reference(layers, &x);
+                for &simd in &simds {
+                    ws.a[..len].copy_from_slice(&x);
+                    let got = simd.run(&plan, &mut ws);
+                    let err = (f64::from(got) - want).abs();
+                    assert!(
+                        err < 1e-5 * (1.0 + want.abs()),
+                        "{simd:?} on {regs:?}: {got} vs {want}"
+                    );
+                }
             }
         }
     }
@@ -1545,26 +1801,53 @@ mod tests {
             "/../python/lvadcore/data/default_cnn.safetensors"
         );
         let fast = Cnn::load(std::path::Path::new(path)).unwrap();
+        assert_eq!(
+            fast.kernels(),
+            Simd::detect().kernels(),
+            "load picks the fastest"
+        );
         let mut portable = fast.clone();
-        for net in &mut portable.nets {
-            net.simd = Simd::Portable;
+        portable.set_kernels(Kernels::Portable).unwrap();
+        assert!(portable.nets.iter().all(|n| n.simd == Simd::Portable));
+        let mut others = Vec::new();
+        for k in [Kernels::Avx2, Kernels::Avx512] {
+            let mut m = fast.clone();
+            if k.supported() {
+                m.set_kernels(k).unwrap();
+                assert_eq!(m.kernels(), k);
+                others.push(m);
+            } else {
+                // Refused, and nothing changed.
+                let e = m.set_kernels(k).unwrap_err().to_string();
+                assert!(e.contains("kernels") && e.contains(k.name()), "{e}");
+                assert_eq!(m.kernels(), fast.kernels());
+            }
         }
-        let (mut wf, mut wp) = (fast.workspace(), portable.workspace());
+        let mut wp = portable.workspace();
         let mut worst: f64 = 0.0;
         for w in 0..30 {
             let x: Vec<f64> = (0..fast.input_len())
                 .map(|i| 5.0 + 3.0 * ((i as f64) * 0.03 + f64::from(w)).sin())
                 .collect();
-            let (a, b) = (
-                fast.predict(&x, &mut wf).unwrap(),
-                portable.predict(&x, &mut wp).unwrap(),
-            );
-            worst = worst.max((a - b).abs());
+            let b = portable.predict(&x, &mut wp).unwrap();
+            for m in &others {
+                let a = m.predict(&x, &mut m.workspace()).unwrap();
+                worst = worst.max((a - b).abs());
+            }
         }
+        assert!(worst <= 1e-4, "max |SIMD - portable| = {worst} mmHg");
+    }
+
+    #[test]
+    fn kernel_names_round_trip_and_bad_names_are_refused() {
+        for n in Kernels::NAMES {
+            assert_eq!(Kernels::parse(n).unwrap().name(), n);
+        }
+        let e = Kernels::parse("sse9").unwrap_err().to_string();
         assert!(
-            worst <= 1e-4,
-            "max |{:?} - portable| = {worst} mmHg",
-            fast.nets[0].simd
+            e.contains("kernels") && e.contains("sse9") && e.contains("avx512"),
+            "{e}"
         );
+        assert!(Kernels::Auto.supported() && Kernels::Portable.supported());
     }
 }

@@ -782,17 +782,36 @@ struct CnnModel {
 #[pymethods]
 impl CnnModel {
     /// Load and check a `lvadcore-cnn-1` (one network) or `lvadcore-cnn-ensemble-1` safetensors file.
+    /// `kernels`: `auto` (the fastest this CPU has), `avx512`, `avx2` or `portable`.
     #[new]
-    fn new(py: Python<'_>, path: std::path::PathBuf) -> PyResult<Self> {
-        let inner = guard(py, move || crate::cnn::Cnn::load(&path))?;
+    #[pyo3(signature = (path, kernels = "auto"))]
+    fn new(py: Python<'_>, path: std::path::PathBuf, kernels: &str) -> PyResult<Self> {
+        let kernels = crate::cnn::Kernels::parse(kernels).map_err(|e| err(py, &e))?;
+        let inner = guard(py, move || {
+            let mut m = crate::cnn::Cnn::load(&path)?;
+            m.set_kernels(kernels)?;
+            Ok(m)
+        })?;
         Ok(CnnModel { inner })
     }
 
-    /// Load from the bytes of a model file.
+    /// Load from the bytes of a model file (`kernels` as for the constructor).
     #[staticmethod]
-    fn from_bytes(py: Python<'_>, data: Vec<u8>) -> PyResult<Self> {
-        let inner = guard(py, move || crate::cnn::Cnn::from_bytes(&data))?;
+    #[pyo3(signature = (data, kernels = "auto"))]
+    fn from_bytes(py: Python<'_>, data: Vec<u8>, kernels: &str) -> PyResult<Self> {
+        let kernels = crate::cnn::Kernels::parse(kernels).map_err(|e| err(py, &e))?;
+        let inner = guard(py, move || {
+            let mut m = crate::cnn::Cnn::from_bytes(&data)?;
+            m.set_kernels(kernels)?;
+            Ok(m)
+        })?;
         Ok(CnnModel { inner })
+    }
+
+    /// The inference kernels in use: `avx512`, `avx2` or `portable`.
+    #[getter]
+    fn kernels(&self) -> &'static str {
+        self.inner.kernels().name()
     }
 
     /// Samples per input window.
