@@ -354,3 +354,80 @@ def test_bad_augmentation_noise(sd: float) -> None:
     with pytest.raises(InvalidValueError) as e:
         TrainConfig(noise_sd=sd)
     assert e.value.field == "noise_sd" and e.value.value == repr(sd) and "L/min" in e.value.allowed
+
+
+def test_sensor_augmentation_is_off_by_default_seeded_and_independent_of_noise() -> None:
+    pytest.importorskip("torch")
+    from lvadcore.model import CnnConfig, ConvSpec
+    from lvadcore.train import TrainConfig, fit, state_digest
+
+    rng = np.random.default_rng(0)
+    x = (5 + rng.normal(0, 1, (24, 64))).astype(np.float32)
+    y = rng.normal(10, 3, 24).astype(np.float32)
+    small = CnnConfig(input_length=64, convs=(ConvSpec(5, 2, stride=2, padding=2, pool=2),), fc=(4,))
+
+    def digest(**kw: float) -> str:
+        return state_digest(fit(x, y, small, TrainConfig(iterations=2, batch_size=8, threads=1, **kw)).model)
+
+    off = digest()
+    assert off == digest(offset_sd=0.0, gain_sd=0.0)
+    offset, gain = digest(offset_sd=0.5), digest(gain_sd=0.1)
+    assert len({off, offset, gain}) == 3 and offset == digest(offset_sd=0.5)
+    # Its own generator: noise plus offset is neither alone, and noise alone is unchanged by it.
+    assert digest(noise_sd=0.38, offset_sd=0.5) not in (digest(noise_sd=0.38), offset)
+    assert (TrainConfig().offset_sd, TrainConfig().gain_sd) == (0.0, 0.0)
+
+
+def test_offset_augmentation_teaches_the_network_to_ignore_a_flow_offset() -> None:
+    """Windows whose level and amplitude both follow the label: trained plainly, the network reads
+    the level too, so a +1 offset moves its estimate; trained with offsets it reads the shape, and
+    the same offset moves it far less (the fault `bias` of `lvadcore faults`)."""
+    pytest.importorskip("torch")
+    from lvadcore.model import CnnConfig, ConvSpec
+    from lvadcore.train import TrainConfig, fit, predict
+
+    rng = np.random.default_rng(4)
+    n, t = 600, np.arange(64)
+    y = rng.uniform(2, 18, n).astype(np.float32)
+    phase = rng.uniform(0, 2 * np.pi, (n, 1))
+    level = 2 + y[:, None] / 4 + rng.normal(0, 0.2, (n, 1))
+    x = (level + (0.5 + y[:, None] / 10) * np.sin(2 * np.pi * t / 16 + phase)).astype(np.float32)
+    small = CnnConfig(
+        input_length=64,
+        convs=(ConvSpec(5, 4, padding=2), ConvSpec(5, 4, stride=2, padding=2, pool=2)),
+        fc=(16,),
+    )
+
+    def shift(offset_sd: float) -> tuple[float, float]:
+        cfg = TrainConfig(iterations=300, batch_size=128, lr=3e-3, seed=0, threads=1, offset_sd=offset_sd)
+        m = fit(x, y, small, cfg).model
+        clean = predict(m, x)
+        moved = float(np.mean(predict(m, x + 1.0) - clean))
+        return moved, float(np.sqrt(np.mean((clean - y) ** 2)))
+
+    (plain, rmse_plain), (aug, rmse_aug) = shift(0.0), shift(1.0)
+    print(
+        f"+1 offset moves the estimate by {plain:+.2f} (plain) vs {aug:+.2f} (offset_sd 1); "
+        f"RMSE {rmse_plain:.2f} vs {rmse_aug:.2f}"
+    )
+    assert abs(plain) > 1.0 and abs(aug) < abs(plain) / 3
+    assert rmse_aug < 0.5 * float(np.std(y))  # it still estimates
+
+
+@pytest.mark.parametrize(
+    ("field", "sd"),
+    [
+        ("offset_sd", -0.1),
+        ("offset_sd", float("nan")),
+        ("offset_sd", 11.0),
+        ("gain_sd", 0.6),
+        ("gain_sd", -1e-3),
+    ],
+)
+def test_bad_sensor_augmentation(field: str, sd: float) -> None:
+    pytest.importorskip("torch")
+    from lvadcore.train import TrainConfig
+
+    with pytest.raises(InvalidValueError) as e:
+        TrainConfig(**{field: sd})
+    assert e.value.field == field and e.value.value == repr(sd) and "SD" in e.value.allowed

@@ -9,7 +9,7 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
@@ -183,6 +183,33 @@ def test_bf16_training_is_deterministic(cohort: Windows) -> None:
     with pytest.raises(InvalidValueError, match="precision") as e:
         TrainConfig(precision="fp16")
     assert e.value.field == "precision"
+
+
+def test_auto_precision_reads_the_cpu_flags(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """`precision="auto"`: bf16 where the CPU flags show bf16 hardware, fp32 elsewhere, resolved when
+    the config is made (so what is recorded is what ran)."""
+    from lvadcore import train
+
+    def cpu(name: str, text: str) -> Path:
+        p = tmp_path / name
+        p.write_text(text)
+        return p
+
+    x86 = "processor\t: 0\nflags\t\t: fpu sse2 avx2 fma avx512f avx512bw{}\n"
+    assert not train.bf16_hardware(cpu("skx", x86.format(" avx512_vnni")))
+    assert train.bf16_hardware(cpu("spr", x86.format(" avx512_bf16 amx_tile amx_bf16")))
+    assert train.bf16_hardware(cpu("cpx", x86.format(" avx512_bf16")))
+    assert train.bf16_hardware(cpu("arm", "processor\t: 0\nFeatures\t: fp asimd sve bf16 i8mm\n"))
+    assert not train.bf16_hardware(cpu("arm8", "Features\t: fp asimd crc32\n"))
+    # A flag's name inside another line or word does not count.
+    assert not train.bf16_hardware(cpu("text", "model name\t: bf16 avx512_bf16\nflags\t: avx512_bf16x\n"))
+    assert not train.bf16_hardware(tmp_path / "missing")
+    for has, want in ((True, "bf16"), (False, "fp32")):
+        monkeypatch.setattr(train, "bf16_hardware", lambda has=has: has)
+        cfg = TrainConfig(precision="auto")
+        assert cfg.precision == want
+        assert asdict(cfg)["precision"] == want
+        assert replace(cfg, seed=3).precision == want
 
 
 def test_predict_matches_forward(cohort: Windows) -> None:

@@ -224,7 +224,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
             "batch-norm statistics re-estimated over this many training batches after training (0: off)",
         ),
         "precision": Key(
-            choice("fp32", "bf16"), "training arithmetic: fp32, or bf16 autocast (about 2x faster)"
+            choice("auto", "fp32", "bf16"),
+            "training arithmetic: fp32, bf16 autocast (about 2x faster on CPUs with bf16 hardware, "
+            "slower where it is emulated), or auto (bf16 on such CPUs, else fp32)",
         ),
         "ema": Key(
             real(0.0, 1.0, hi_open=True),
@@ -304,7 +306,10 @@ FULL: dict[str, dict[str, Any]] = {
         "lr_schedule": "cosine",
         "seed": 0,
         "bn_recalibrate": 0,
-        "precision": "bf16",
+        # bf16 autocast where the CPU has bf16 hardware (AVX-512 BF16, AMX), fp32 elsewhere, where
+        # emulated bf16 is the slowest choice (`train.bf16_hardware`). The figures of the README's
+        # full runs were measured on bf16 hosts, where "auto" is "bf16".
+        "precision": "auto",
         "ema": 0.0,
         # Train on distinct windows only (the paper keeps every copy). Patient-grouped 10-fold CV of
         # the paper-size set: RMSE 2.11 mmHg against 2.44, better in 9 of the 10 folds [ASSUMED].

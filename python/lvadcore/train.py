@@ -23,6 +23,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import os
 import shutil
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -59,9 +60,22 @@ class TrainConfig:
     # Augmentation: white Gaussian noise of this SD (L/min) added to every training batch, drawn from
     # its own generator seeded with `seed`, so the batch order is the same with and without it. 0: off.
     noise_sd: float = 0.0
+    # Augmentation against flow-sensor offset and gain errors: every training window is read as
+    # `gain * q + offset`, with `offset ~ N(0, offset_sd)` L/min and `gain ~ N(1, gain_sd)` drawn per
+    # window of every batch from a third generator (seeded with `seed + 1`), so the batches and the
+    # noise are the same with and without it. The HVAD's flow is estimated from current and speed,
+    # not measured, and a bias of +1 L/min moves the shipped estimator's preload by about -2 mmHg
+    # (docs/reliability.md). 0: off.
+    offset_sd: float = 0.0
+    gain_sd: float = 0.0
     # Arithmetic of the training forward pass: "fp32", or "bf16" (torch CPU autocast: convolutions and
     # matrix products in bfloat16 with float32 weights, optimiser and loss; about 2x faster on CPUs
-    # with AVX-512 BF16 or AMX). Inference (export, Rust) is always float32.
+    # with AVX-512 BF16 or AMX, but slower than fp32 where bf16 is emulated: 2287 ms against 1661 ms
+    # eager and 903 ms compiled fp32 per iteration on a Skylake-SP host, 2026-12-21), or "auto":
+    # "bf16" where the CPU has bf16 hardware (`bf16_hardware()`), else "fp32" (which `engine="auto"`
+    # then compiles for long runs). "auto" is resolved when the config is made, so the config, its
+    # resume keys and every record of it hold the precision that ran. Inference (export, Rust) is
+    # always float32.
     precision: str = "fp32"
     # How the training step runs (the same network, loss, optimiser and batches either way):
     # "compiled": the forward pass through torch.compile (inductor; fuses batch norm, LeakyReLU and
@@ -113,13 +127,21 @@ class TrainConfig:
             ("engine", ENGINES),
         ):
             check_choice(name, getattr(self, name), choices)
-        if not (math.isfinite(self.noise_sd) and 0.0 <= self.noise_sd <= 10.0):
-            raise InvalidValueError(
-                f"invalid value for 'noise_sd': {self.noise_sd!r} (allowed: finite, 0 <= SD <= 10 L/min)",
-                field="noise_sd",
-                value=repr(self.noise_sd),
-                allowed="0 <= SD <= 10 L/min",
-            )
+        if self.precision == "auto":
+            object.__setattr__(self, "precision", "bf16" if bf16_hardware() else "fp32")
+        for name, hi, unit in (
+            ("noise_sd", 10.0, " L/min"),
+            ("offset_sd", 10.0, " L/min"),
+            ("gain_sd", 0.5, ""),
+        ):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and 0.0 <= v <= hi):
+                raise InvalidValueError(
+                    f"invalid value for {name!r}: {v!r} (allowed: finite, 0 <= SD <= {hi:g}{unit})",
+                    field=name,
+                    value=repr(v),
+                    allowed=f"0 <= SD <= {hi:g}{unit}",
+                )
         if not (math.isfinite(self.ema) and 0.0 <= self.ema < 1.0):
             raise InvalidValueError(
                 f"invalid value for 'ema': {self.ema!r} (allowed: 0 <= decay < 1; 0 = off)",
@@ -145,7 +167,26 @@ class TrainConfig:
 
 
 #: Training arithmetic choices of `TrainConfig.precision`.
-PRECISIONS = ("fp32", "bf16")
+PRECISIONS = ("auto", "fp32", "bf16")
+#: CPU flags (Linux /proc/cpuinfo) of bf16 arithmetic in hardware: x86 AVX-512 BF16 and AMX, Arm's
+#: BF16 extension.
+BF16_FLAGS = frozenset({"avx512_bf16", "amx_bf16", "bf16"})
+
+
+def bf16_hardware(cpuinfo: str | os.PathLike[str] = "/proc/cpuinfo") -> bool:
+    """Whether the CPU computes bf16 in hardware, read from the `flags` (x86) or `Features` (Arm)
+    lines of `cpuinfo`; False where that file cannot be read (other systems: "auto" trains in fp32)."""
+    try:
+        text = Path(cpuinfo).read_text(errors="replace")
+    except OSError:
+        return False
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        if key.strip() in ("flags", "Features") and BF16_FLAGS & set(value.split()):
+            return True
+    return False
+
+
 #: Choices of `TrainConfig.engine`.
 ENGINES = ("auto", "compiled", "eager")
 #: `engine="auto"` compiles from this many training samples (iterations x batch size) on.
@@ -236,6 +277,7 @@ def fit(
     y_norm = (ys - model.output_mean) / model.output_std
     gen = torch.Generator().manual_seed(cfg.seed)
     noise_gen = torch.Generator().manual_seed(cfg.seed)
+    sensor_gen = torch.Generator().manual_seed(cfg.seed + 1)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     loss_fn = torch.nn.MSELoss()
     batch = min(cfg.batch_size, len(xs))
@@ -259,6 +301,9 @@ def fit(
         xb = xs[idx]
         if cfg.noise_sd > 0:
             xb = xb + cfg.noise_sd * torch.randn(xb.shape, generator=noise_gen)
+        if cfg.offset_sd > 0 or cfg.gain_sd > 0:
+            ab = torch.randn((2, len(idx), 1), generator=sensor_gen)
+            xb = (1.0 + cfg.gain_sd * ab[1]) * xb + cfg.offset_sd * ab[0]
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.precision == "bf16"):
             out = forward(xb)
         loss = loss_fn(out.float(), y_norm[idx])
@@ -414,7 +459,7 @@ def _final_key(
     x: NDArray[np.float32], y: NDArray[np.float32], model_config: CnnConfig | None, cfg: TrainConfig
 ) -> str:
     """Digest of what a final fit's weights depend on: the settings, the windows and their labels."""
-    settings = {"train": dataclasses.asdict(cfg), "model": (model_config or CnnConfig()).to_dict()}
+    settings = {"train": _train_settings(cfg, _SEED_LATER), "model": (model_config or CnnConfig()).to_dict()}
     return _digest(settings, x, y)
 
 
@@ -825,7 +870,15 @@ def fold_model_paths(resume_dir: str | Path, folds: int) -> list[Path]:
 
 
 #: TrainConfig fields added after resumable CV runs were first written; left out of the key at 0/False.
-_LATER = ("dedupe", "ema")
+_LATER = ("dedupe", "ema", "offset_sd", "gain_sd")
+#: The same for the final fits' keys (`_final_key`), first written later.
+_SEED_LATER = ("offset_sd", "gain_sd")
+
+
+def _train_settings(cfg: TrainConfig, later: tuple[str, ...]) -> dict[str, Any]:
+    """`cfg` as a dict for a resume key, without the fields of `later` that are off (so keys written
+    before those fields existed still match)."""
+    return {k: v for k, v in dataclasses.asdict(cfg).items() if not (k in later and not v)}
 
 
 def _cv_key(windows: Windows, mode: str, folds: int, model_config: CnnConfig | None, cfg: TrainConfig) -> str:
@@ -834,7 +887,7 @@ def _cv_key(windows: Windows, mode: str, folds: int, model_config: CnnConfig | N
         "mode": mode,
         "folds": folds,
         # A setting added later is left out at its default, so earlier runs' folds still resume.
-        "train": {k: v for k, v in dataclasses.asdict(cfg).items() if not (k in _LATER and not v)},
+        "train": _train_settings(cfg, _LATER),
         "model": (model_config or CnnConfig()).to_dict(),
     }
     return _digest(settings, windows.x, windows.y, windows.run_id, windows.patient_id)
@@ -899,12 +952,15 @@ def state_digest(model: PreloadCnn) -> str:
 
 
 __all__ = [
+    "BF16_FLAGS",
     "CV_MODES",
     "ENGINES",
+    "PRECISIONS",
     "CvResult",
     "FitResult",
     "SeedFit",
     "TrainConfig",
+    "bf16_hardware",
     "cross_validate",
     "fit",
     "fit_seeds",

@@ -87,10 +87,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="add white noise of this SD (L/min) to every training batch (0: off)",
     )
     parser.add_argument(
+        "--augment-offset",
+        type=float,
+        default=0.0,
+        metavar="SD",
+        help="add a random offset of this SD (L/min) to each training window, as a biased flow "
+        "estimate would (0: off)",
+    )
+    parser.add_argument(
+        "--augment-gain",
+        type=float,
+        default=0.0,
+        metavar="SD",
+        help="scale each training window by a random gain 1 + N(0, SD), as a miscalibrated flow "
+        "estimate would (0: off)",
+    )
+    parser.add_argument(
         "--precision",
         default="fp32",
-        choices=["fp32", "bf16"],
-        help="training arithmetic: fp32 (default) or bf16 autocast (about 2x faster on AVX-512/AMX CPUs)",
+        choices=["auto", "fp32", "bf16"],
+        help="training arithmetic: fp32 (default), bf16 autocast (about 2x faster on CPUs with AVX-512 "
+        "BF16 or AMX, slower without), or auto (bf16 where the CPU has bf16 hardware, else fp32)",
     )
     parser.add_argument("--threads", type=int, default=2, help="torch threads in all (2)")
     parser.add_argument(
@@ -229,6 +246,8 @@ def run(args: argparse.Namespace) -> int:
         threads=args.threads,
         lr_schedule=args.lr_schedule,
         noise_sd=args.augment_noise,
+        offset_sd=args.augment_offset,
+        gain_sd=args.augment_gain,
         precision=args.precision,
         bn_recalibrate=args.bn_recalibrate,
         dedupe=args.dedupe,
