@@ -134,12 +134,17 @@ def main() -> None:
 
     from lvadcore import _core, export, train
 
-    base = train.TrainConfig(threads=args.threads, batch_size=args.batch_size)
+    # The precision first ("auto" resolves here), then the engine fit would pick for it.
+    base = train.TrainConfig(
+        threads=args.threads,
+        batch_size=args.batch_size,
+        **({"precision": args.precision} if args.precision else {}),
+    )
     cfg = train.TrainConfig(
         threads=args.threads,
         batch_size=args.batch_size,
         engine=args.engine or train.resolved_engine(base, 10**9),
-        precision=args.precision or base.precision,
+        precision=base.precision,
     )
     train._deterministic(cfg)
     fill = torch.utils.deterministic  # type: ignore[attr-defined]
