@@ -325,8 +325,8 @@ def test_missing_data_dir_is_a_format_error(tiny: Path, tmp_path: Path) -> None:
 # ------------------------------------------------------------------ noise augmentation in training
 
 
-def test_noise_augmentation_is_off_by_default_seeded_and_changes_training() -> None:
-    pytest.importorskip("torch")
+def _two_step_digest(**kw: float) -> str:
+    """State digest of a 2-iteration fit of a tiny network on 24 random windows (seed 0)."""
     from lvadcore.model import CnnConfig, ConvSpec
     from lvadcore.train import TrainConfig, fit, state_digest
 
@@ -334,13 +334,16 @@ def test_noise_augmentation_is_off_by_default_seeded_and_changes_training() -> N
     x = (5 + rng.normal(0, 1, (24, 64))).astype(np.float32)
     y = rng.normal(10, 3, 24).astype(np.float32)
     small = CnnConfig(input_length=64, convs=(ConvSpec(5, 2, stride=2, padding=2, pool=2),), fc=(4,))
+    cfg = TrainConfig(iterations=2, batch_size=8, seed=0, threads=1, **kw)
+    return state_digest(fit(x, y, small, cfg).model)
 
-    def digest(noise_sd: float | None) -> str:
-        kw = {} if noise_sd is None else {"noise_sd": noise_sd}
-        cfg = TrainConfig(iterations=2, batch_size=8, seed=0, threads=1, **kw)
-        return state_digest(fit(x, y, small, cfg).model)
 
-    off, zero, on1, on2 = digest(None), digest(0.0), digest(0.38), digest(0.38)
+def test_noise_augmentation_is_off_by_default_seeded_and_changes_training() -> None:
+    pytest.importorskip("torch")
+    from lvadcore.train import TrainConfig
+
+    digest = _two_step_digest
+    off, zero, on1, on2 = digest(), digest(noise_sd=0.0), digest(noise_sd=0.38), digest(noise_sd=0.38)
     assert off == zero
     assert on1 == on2 and on1 != off
     assert TrainConfig().noise_sd == 0.0
@@ -358,16 +361,9 @@ def test_bad_augmentation_noise(sd: float) -> None:
 
 def test_sensor_augmentation_is_off_by_default_seeded_and_independent_of_noise() -> None:
     pytest.importorskip("torch")
-    from lvadcore.model import CnnConfig, ConvSpec
-    from lvadcore.train import TrainConfig, fit, state_digest
+    from lvadcore.train import TrainConfig
 
-    rng = np.random.default_rng(0)
-    x = (5 + rng.normal(0, 1, (24, 64))).astype(np.float32)
-    y = rng.normal(10, 3, 24).astype(np.float32)
-    small = CnnConfig(input_length=64, convs=(ConvSpec(5, 2, stride=2, padding=2, pool=2),), fc=(4,))
-
-    def digest(**kw: float) -> str:
-        return state_digest(fit(x, y, small, TrainConfig(iterations=2, batch_size=8, threads=1, **kw)).model)
+    digest = _two_step_digest
 
     off = digest()
     assert off == digest(offset_sd=0.0, gain_sd=0.0)

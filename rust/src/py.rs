@@ -779,6 +779,23 @@ struct CnnModel {
     inner: crate::cnn::Cnn,
 }
 
+impl CnnModel {
+    /// The model `load` reads (without the GIL), running the kernels named `kernels`.
+    fn loaded(
+        py: Python<'_>,
+        kernels: &str,
+        load: impl FnOnce() -> crate::Result<crate::cnn::Cnn> + Send,
+    ) -> PyResult<Self> {
+        let kernels = crate::cnn::Kernels::parse(kernels).map_err(|e| err(py, &e))?;
+        let inner = guard(py, move || {
+            let mut m = load()?;
+            m.set_kernels(kernels)?;
+            Ok(m)
+        })?;
+        Ok(CnnModel { inner })
+    }
+}
+
 #[pymethods]
 impl CnnModel {
     /// Load and check a `lvadcore-cnn-1` (one network) or `lvadcore-cnn-ensemble-1` safetensors file.
@@ -786,26 +803,14 @@ impl CnnModel {
     #[new]
     #[pyo3(signature = (path, kernels = "auto"))]
     fn new(py: Python<'_>, path: std::path::PathBuf, kernels: &str) -> PyResult<Self> {
-        let kernels = crate::cnn::Kernels::parse(kernels).map_err(|e| err(py, &e))?;
-        let inner = guard(py, move || {
-            let mut m = crate::cnn::Cnn::load(&path)?;
-            m.set_kernels(kernels)?;
-            Ok(m)
-        })?;
-        Ok(CnnModel { inner })
+        Self::loaded(py, kernels, move || crate::cnn::Cnn::load(&path))
     }
 
     /// Load from the bytes of a model file (`kernels` as for the constructor).
     #[staticmethod]
     #[pyo3(signature = (data, kernels = "auto"))]
     fn from_bytes(py: Python<'_>, data: Vec<u8>, kernels: &str) -> PyResult<Self> {
-        let kernels = crate::cnn::Kernels::parse(kernels).map_err(|e| err(py, &e))?;
-        let inner = guard(py, move || {
-            let mut m = crate::cnn::Cnn::from_bytes(&data)?;
-            m.set_kernels(kernels)?;
-            Ok(m)
-        })?;
-        Ok(CnnModel { inner })
+        Self::loaded(py, kernels, move || crate::cnn::Cnn::from_bytes(&data))
     }
 
     /// The inference kernels in use: `avx512`, `avx2` or `portable`.
