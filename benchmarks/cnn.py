@@ -73,12 +73,10 @@ def main() -> None:
             t0 = time.perf_counter()
             m.predict(windows)
             p.append((time.perf_counter() - t0) / len(windows) * 1e6)
-    row = _figures(per[0], model, len(windows), args.repeats)
-    row["load"] = os.getloadavg()[0]
+    figs = [_figures(p, m, len(windows), args.repeats) for m, p in zip(models, per, strict=True)]
+    row = {**figs[0], "load": os.getloadavg()[0]}
     if args.compare:
-        row["by_kernels"] = {
-            m.kernels: _figures(p, m, len(windows), args.repeats) for m, p in zip(models, per, strict=True)
-        }
+        row["by_kernels"] = {f["kernels"]: f for f in figs}
     if emit(args.json, row):
         return
     print(
@@ -87,10 +85,9 @@ def main() -> None:
         f"{row['max_us']:.1f}), {row['median_us_per_network']:.1f} us per network, over {len(windows)} "
         f"windows x {args.repeats}; load {row['load']:.1f}"
     )
-    for m, p in list(zip(models, per, strict=True))[1:]:
-        f = _figures(p, m, len(windows), args.repeats)
+    for f in figs[1:]:
         print(
-            f"  side by side, {m.kernels} kernels: median {f['median_us']:.1f} us per window (min "
+            f"  side by side, {f['kernels']} kernels: median {f['median_us']:.1f} us per window (min "
             f"{f['min_us']:.1f}), {f['median_us_per_network']:.1f} us per network: "
             f"{f['median_us'] / row['median_us']:.2f} x the time of {model.kernels}"
         )

@@ -406,17 +406,12 @@ impl Cnn {
     /// Run every member with `kernels` from now on (`Auto`: the fastest this CPU has, which is
     /// what loading picks). Asking for kernels this CPU lacks is an error, and changes nothing.
     pub fn set_kernels(&mut self, kernels: Kernels) -> Result<()> {
-        let simd = match kernels {
-            Kernels::Auto => Simd::detect(),
-            Kernels::Avx512 => Simd::Avx512,
-            Kernels::Avx2 => Simd::Avx2Fma,
-            Kernels::Portable => Simd::Portable,
-        };
+        let simd = kernels.simd();
         if !simd.available() {
-            let runs: Vec<&str> = Kernels::NAMES
-                .iter()
-                .copied()
-                .filter(|n| Kernels::parse(n).is_ok_and(Kernels::supported))
+            let runs: Vec<&str> = Kernels::ALL
+                .into_iter()
+                .filter(|k| k.supported())
+                .map(Kernels::name)
                 .collect();
             return Err(Error::InvalidValue {
                 field: "kernels".into(),
@@ -426,7 +421,10 @@ impl Cnn {
         }
         for net in &mut self.nets {
             if net.simd.registers() != simd.registers() {
-                net.plan = build_plan(&net.layers, net.input_len, simd.registers()).0;
+                let (plan, scratch) = build_plan(&net.layers, net.input_len, simd.registers());
+                net.plan = plan;
+                // A workspace made before this grows once in `Net::predict`.
+                net.max_scratch = net.max_scratch.max(scratch);
             }
             net.simd = simd;
         }
@@ -649,13 +647,6 @@ impl Net {
         }
         let simd = Simd::detect();
         let (plan, plan_scratch) = build_plan(&layers, input_len, simd.registers());
-        // Room for the other register blocking too, so that `Cnn::set_kernels` needs no new
-        // workspace.
-        let other = match simd.registers() {
-            Registers::Sixteen => Registers::ThirtyTwo,
-            Registers::ThirtyTwo => Registers::Sixteen,
-        };
-        let plan_scratch = plan_scratch.max(build_plan(&layers, input_len, other).1);
         Ok(Net {
             plan,
             simd,
@@ -706,22 +697,24 @@ pub enum Kernels {
 }
 
 impl Kernels {
-    /// The names [`Kernels::parse`] takes, in order of preference.
-    pub const NAMES: [&'static str; 4] = ["auto", "avx512", "avx2", "portable"];
+    /// Every choice, in order of preference.
+    pub const ALL: [Kernels; 4] = [
+        Kernels::Auto,
+        Kernels::Avx512,
+        Kernels::Avx2,
+        Kernels::Portable,
+    ];
 
-    /// `auto`, `avx512`, `avx2` or `portable`.
+    /// The choice of [`Kernels::name`] `name`: `auto`, `avx512`, `avx2` or `portable`.
     pub fn parse(name: &str) -> Result<Self> {
-        match name {
-            "auto" => Ok(Kernels::Auto),
-            "avx512" => Ok(Kernels::Avx512),
-            "avx2" => Ok(Kernels::Avx2),
-            "portable" => Ok(Kernels::Portable),
-            other => Err(Error::UnknownName {
+        Kernels::ALL
+            .into_iter()
+            .find(|k| k.name() == name)
+            .ok_or_else(|| Error::UnknownName {
                 kind: "kernels",
-                name: other.to_owned(),
-                known: Kernels::NAMES.join(", "),
-            }),
-        }
+                name: name.to_owned(),
+                known: Kernels::ALL.map(Kernels::name).join(", "),
+            })
     }
 
     #[must_use]
@@ -737,10 +730,16 @@ impl Kernels {
     /// Whether this CPU runs these kernels (`auto` and `portable` run everywhere).
     #[must_use]
     pub fn supported(self) -> bool {
+        self.simd().available()
+    }
+
+    /// The kernels this choice stands for on this CPU (`Auto`: the fastest it has).
+    fn simd(self) -> Simd {
         match self {
-            Kernels::Auto | Kernels::Portable => true,
-            Kernels::Avx512 => Simd::Avx512.available(),
-            Kernels::Avx2 => Simd::Avx2Fma.available(),
+            Kernels::Auto => Simd::detect(),
+            Kernels::Avx512 => Simd::Avx512,
+            Kernels::Avx2 => Simd::Avx2Fma,
+            Kernels::Portable => Simd::Portable,
         }
     }
 }
@@ -904,6 +903,8 @@ const MAX_BLOCK_CO: usize = 10;
 const LANES: usize = 8;
 /// Most lanes of any vector type below (AVX-512): plans leave room for tiles this wide.
 const MAX_LANES: usize = 16;
+/// Most vectors per tile ([`Registers::vectors_for`]).
+const MAX_NV: usize = 4;
 
 /// The executed stack of `layers` (activations fused into the layer before them) and the scratch
 /// length the convolutions need.
@@ -1327,15 +1328,15 @@ unsafe fn conv<V: Vector>(c: &ConvPlan, x: &[f32], scratch: &mut [f32], out: &mu
             (1, 4) => unsafe { conv_block::<V, 1, 4>(args) },
             (2, 4) => unsafe { conv_block::<V, 2, 4>(args) },
             (3, 3) => unsafe { conv_block::<V, 3, 3>(args) },
-            (4, 3) => unsafe { conv_block::<V, 4, 3>(args) },
-            (5, 2) => unsafe { conv_block::<V, 5, 2>(args) },
             (3, 4) => unsafe { conv_block::<V, 3, 4>(args) },
+            (4, 3) => unsafe { conv_block::<V, 4, 3>(args) },
             (4, 4) => unsafe { conv_block::<V, 4, 4>(args) },
+            (5, 2) => unsafe { conv_block::<V, 5, 2>(args) },
             (5, 3) => unsafe { conv_block::<V, 5, 3>(args) },
-            (6, 3) => unsafe { conv_block::<V, 6, 3>(args) },
-            (7, 3) => unsafe { conv_block::<V, 7, 3>(args) },
             (6, 2) => unsafe { conv_block::<V, 6, 2>(args) },
+            (6, 3) => unsafe { conv_block::<V, 6, 3>(args) },
             (7, 2) => unsafe { conv_block::<V, 7, 2>(args) },
+            (7, 3) => unsafe { conv_block::<V, 7, 3>(args) },
             (8, 2) => unsafe { conv_block::<V, 8, 2>(args) },
             (9, 2) => unsafe { conv_block::<V, 9, 2>(args) },
             (10, 2) => unsafe { conv_block::<V, 10, 2>(args) },
@@ -1416,6 +1417,10 @@ unsafe fn conv_block<V: Vector, const CO: usize, const NV: usize>(
     // These bounds make every raw access below in range.
     assert!(max_tap + tiles * tw <= xs.len(), "scratch too short");
     assert!(pool >= 1 && w.len() == nk * CO, "packed weights");
+    assert!(
+        NV <= MAX_NV && lanes <= MAX_LANES,
+        "tile wider than the tail buffer"
+    );
     assert!(bias.len() >= co0 + CO && out.len() >= (co0 + CO) * out_len);
     let xp = xs.as_ptr();
     let wp = w.as_ptr();
@@ -1474,9 +1479,10 @@ unsafe fn conv_block<V: Vector, const CO: usize, const NV: usize>(
                     unsafe { av.store(orow.as_mut_ptr().add(v * lanes)) };
                 }
             } else {
-                let mut tmp = [0.0f32; 6 * MAX_LANES];
+                let mut tmp = [0.0f32; MAX_NV * MAX_LANES];
                 for (v, av) in a.iter().enumerate() {
-                    // SAFETY: `tmp` holds 6 MAX_LANES >= NV lanes floats; the vector ISA is available.
+                    // SAFETY: `tmp` holds MAX_NV MAX_LANES >= NV lanes floats (asserted above); the
+                    // vector ISA is available.
                     unsafe { av.store(tmp.as_mut_ptr().add(v * lanes)) };
                 }
                 orow.copy_from_slice(&tmp[..valid]);
@@ -1840,8 +1846,8 @@ mod tests {
 
     #[test]
     fn kernel_names_round_trip_and_bad_names_are_refused() {
-        for n in Kernels::NAMES {
-            assert_eq!(Kernels::parse(n).unwrap().name(), n);
+        for k in Kernels::ALL {
+            assert_eq!(Kernels::parse(k.name()).unwrap(), k);
         }
         let e = Kernels::parse("sse9").unwrap_err().to_string();
         assert!(
