@@ -2,9 +2,12 @@
 SVR, nominal patient, tuned speed given) with the CNN in the loop, and with measured feedback and
 constant speed for comparison. Targets: <= 100 ms (issue 5) and <= 50 ms (issue 8) on one core.
 Prints figures only; never asserts on time. `--model` may be an ensemble file (e.g. the fold
-ensemble of `lvadcore reproduce`), whose members all run at each beat.
+ensemble of `lvadcore reproduce`), whose members all run at each beat. `--kernels` picks the CNN's
+instruction set; `--compare-kernels` adds the per-sample CNN run with every other set this CPU runs.
+The cases take turns within each repeat, so the host's load falls on all of them alike.
 
-    python benchmarks/closed_loop.py [--repeats 7] [--model FILE] [--json FILE|-]
+    python benchmarks/closed_loop.py [--repeats 7] [--model FILE] [--kernels auto|avx512|avx2|portable]
+        [--compare-kernels] [--json FILE|-]
 """
 
 from __future__ import annotations
@@ -21,7 +24,8 @@ from bench_json import emit
 
 import lvadcore
 from lvadcore import _core
-from lvadcore.control import ControllerConfig
+from lvadcore.control import KERNELS, ControllerConfig
+from lvadcore.errors import LvadError
 from lvadcore.export import DEFAULT_MODEL
 from lvadcore.protocol import Protocol
 from lvadcore.scenarios import table2
@@ -39,6 +43,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--model", default=str(DEFAULT_MODEL))
+    ap.add_argument("--kernels", default="auto", choices=KERNELS, help="the CNN's kernels (auto)")
+    ap.add_argument(
+        "--compare-kernels",
+        action="store_true",
+        help="also time the per-sample CNN run with each other kernel set this CPU runs",
+    )
     ap.add_argument("--json", metavar="FILE", help="write the figures as JSON ('-': stdout, no table)")
     args = ap.parse_args()
     proto = Protocol(kind="paper")
@@ -49,33 +59,49 @@ def main() -> None:
         tuned = float(_core.run_job(proto.tune_job(params))["speed"])  # type: ignore[arg-type]
         tune_times.append(time.perf_counter() - t0)
     model = Path(args.model)
-    cnn = _core.CnnModel(str(model))
+    cnn = _core.CnnModel(str(model), kernels=args.kernels)
     meta = cnn.metadata
+    k = cnn.kernels
     cases = [
-        ("FFDL-MFAC, CNN feedback, per sample", ControllerConfig(feedback="cnn", model=str(model))),
         (
-            "FFDL-MFAC, CNN feedback, per beat",
-            ControllerConfig(feedback="cnn", model=str(model), update="beat"),
+            f"FFDL-MFAC, CNN feedback, per sample ({k})",
+            ControllerConfig(feedback="cnn", model=str(model), kernels=args.kernels),
+        ),
+        (
+            f"FFDL-MFAC, CNN feedback, per beat ({k})",
+            ControllerConfig(feedback="cnn", model=str(model), kernels=args.kernels, update="beat"),
         ),
         ("FFDL-MFAC, measured feedback", ControllerConfig()),
         ("constant speed", ControllerConfig(law="constant")),
     ]
-    rows = []
-    for label, cfg in cases:
-        j = job(params, tuned, cfg, proto)
-        res = _core.run_job(j)  # type: ignore[arg-type]  # warm-up (loads the model once)
-        times = []
-        for _ in range(args.repeats):
+    if args.compare_kernels:
+        others = []
+        for other in KERNELS[1:]:
+            if other == k:
+                continue
+            try:
+                cfg = ControllerConfig(feedback="cnn", model=str(model), kernels=other)
+            except LvadError:  # a set this CPU lacks
+                continue
+            others.append((f"FFDL-MFAC, CNN feedback, per sample ({other})", cfg))
+        cases[1:1] = others
+    jobs = [job(params, tuned, cfg, proto) for _, cfg in cases]
+    results = [_core.run_job(j) for j in jobs]  # type: ignore[arg-type]  # warm-up (loads each model)
+    times: list[list[float]] = [[] for _ in jobs]
+    for _ in range(args.repeats):
+        for i, j in enumerate(jobs):
             t1 = time.perf_counter()
             _core.run_job(j)  # type: ignore[arg-type]
-            times.append(time.perf_counter() - t1)
-        med = statistics.median(times)
+            times[i].append(time.perf_counter() - t1)
+    rows = []
+    for (label, _), res, ts in zip(cases, results, times, strict=True):
+        med = statistics.median(ts)
         rows.append(
             {
                 "case": label,
                 "median_ms": med * 1e3,
-                "min_ms": min(times) * 1e3,
-                "max_ms": max(times) * 1e3,
+                "min_ms": min(ts) * 1e3,
+                "max_ms": max(ts) * 1e3,
                 "realtime_x": proto.t_end / med,
                 "cnn_calls": len(res["estimates"]),
                 "repeats": args.repeats,
@@ -106,12 +132,12 @@ def main() -> None:
     print(f"model {model} (checksum {info['checksum']}, {cnn.members} network(s)); tuned speed {tuned:g} rpm")
     print(f"speed tuning of one patient (not in the figures below): {info['tune_ms']['median']:.0f} ms")
     print(
-        f"{'120 s run':38s}"
+        f"{'120 s run':46s}"
         f" {'median ms':>10s} {'min':>8s} {'max':>8s} {'real-time x':>12s} {'CNN calls':>10s}"
     )
     for r in rows:
         print(
-            f"{r['case']:38s} {r['median_ms']:10.1f} {r['min_ms']:8.1f} {r['max_ms']:8.1f} "
+            f"{r['case']:46s} {r['median_ms']:10.1f} {r['min_ms']:8.1f} {r['max_ms']:8.1f} "
             f"{r['realtime_x']:12.0f} {r['cnn_calls']:10d}"
         )
     print("targets: <= 100 ms (issue 5), <= 50 ms (issue 8) for the CNN-feedback run")

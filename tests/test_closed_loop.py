@@ -194,3 +194,40 @@ def test_band_first_tuning_trades_the_box_for_the_band() -> None:
     # Without a band, band_first changes nothing.
     plain = _core.run_job(Protocol(kind="paper", band_first=True).tune_job(params))
     assert plain["speed"] == _core.run_job(PAPER.tune_job(params))["speed"]
+
+
+def test_kernel_sets_give_the_same_loop(nominal_tuned: float) -> None:
+    """`ControllerConfig.kernels` picks the CNN's instruction set inside the loop: every set this CPU
+    runs gives the same estimates (within FMA rounding) and the same speed trace, up to round-off."""
+    from lvadcore.errors import InvalidValueError
+    from lvadcore.export import DEFAULT_MODEL
+
+    runs = {}
+    for k in ("auto", "avx512", "avx2", "portable"):
+        try:
+            cfg = ControllerConfig(feedback="cnn", model=str(DEFAULT_MODEL), kernels=k)
+        except InvalidValueError as e:  # a set this CPU lacks is refused, naming the field
+            assert e.field == "kernels" and k in ("avx512", "avx2")
+            continue
+        assert cfg.job()["kernels"] == k and cfg.to_dict()["kernels"] == k
+        (runs[k],) = run_all([closed_loop_job(SHORT, NOMINAL, nominal_tuned, "rising_svr", cfg)])
+    assert {"auto", "portable"} <= set(runs)
+    ref = runs["auto"]
+    i0 = int(SHORT.t_control * FS)
+    for k, res in runs.items():
+        est, est0 = res["estimates"], ref["estimates"]
+        assert est.shape == est0.shape and len(est) > 20, k
+        assert np.array_equal(est[:, 0], est0[:, 0]), k  # the same peaks
+        # Before t_control the plant does not see the estimates: only the kernels' rounding differs.
+        before = est0[:, 0] < SHORT.t_control
+        assert before.sum() > 5
+        assert np.abs(est[before, 2] - est0[before, 2]).max() <= 1e-4, k
+        assert np.abs(est[:, 2] - est0[:, 2]).max() <= 1e-3, k
+        speed, speed0 = res["channels"][CH["speed"]], ref["channels"][CH["speed"]]
+        assert np.array_equal(speed[:i0], speed0[:i0]), k
+        assert np.abs(speed - speed0).max() <= 0.1, k
+    with pytest.raises(Exception) as e:  # an unknown set, in a job written by hand
+        job = closed_loop_job(SHORT, NOMINAL, nominal_tuned, "rising_svr", ControllerConfig())
+        job["controller"] |= {"feedback": "cnn", "model_path": str(DEFAULT_MODEL), "kernels": "sse9"}
+        _core.run_job(job)  # type: ignore[arg-type]
+    assert "kernels" in str(e.value) and "portable" in str(e.value)

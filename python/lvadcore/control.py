@@ -43,6 +43,8 @@ UpdateRate = Literal["sample", "beat"]
 LAWS: tuple[Law, ...] = ("ffdl", "cfdl", "pi", "constant")
 FEEDBACKS: tuple[FeedbackSource, ...] = ("measured", "cnn")
 UPDATES: tuple[UpdateRate, ...] = ("sample", "beat")
+#: CNN inference kernel sets (`_core.CnnModel`): "auto" is the fastest this CPU runs.
+KERNELS: tuple[str, ...] = ("auto", "avx512", "avx2", "portable")
 
 #: Settings each law accepts (the keys of the job's `controller.settings`).
 SETTINGS: Mapping[Law, tuple[str, ...]] = MappingProxyType(
@@ -130,6 +132,9 @@ class ControllerConfig:
     settings  the law's settings, keys in `SETTINGS[law]`; missing keys take the paper's values
     feedback  "measured" (LVEDP at each beat onset, an ideal sensor) or "cnn" (the estimate at each
               detected pump-flow peak from the weight file `model`)
+    kernels   the CNN's inference kernels: "auto" (default: the fastest this CPU runs), "avx512",
+              "avx2" or "portable"; a set this CPU lacks is refused here. The estimates of the sets
+              agree within 2e-5 mmHg (fused multiply-add rounding), so the runs differ only in time.
     update    "sample" (every 5 ms sample, default) or "beat" (once per new preload value)
     u_scale   rpm per unit of the law's output (default `_core.DEFAULT_U_SCALE`)
     """
@@ -138,6 +143,7 @@ class ControllerConfig:
     settings: Mapping[str, Any] = field(default_factory=dict)
     feedback: FeedbackSource = "measured"
     model: str | None = None
+    kernels: str = "auto"
     update: UpdateRate = "sample"
     u_scale: float = _core.DEFAULT_U_SCALE
 
@@ -145,6 +151,7 @@ class ControllerConfig:
         _choice("control law", self.law, LAWS)
         _choice("feedback", self.feedback, FEEDBACKS)
         _choice("update rate", self.update, UPDATES)
+        _choice("kernels", self.kernels, KERNELS)
         if not isinstance(self.settings, Mapping):
             raise InvalidValueError(
                 f"invalid value for 'settings': {self.settings!r} (allowed: a mapping)",
@@ -200,6 +207,8 @@ class ControllerConfig:
             from lvadcore.export import load_rust
 
             load_rust(path)  # the format, shape and checksum checks, before any batch
+            if self.kernels != "auto":
+                _core.CnnModel(str(path), kernels=self.kernels)  # refuses a set this CPU lacks
             object.__setattr__(self, "model", str(path.resolve()))
         elif self.model is not None:
             object.__setattr__(self, "model", str(Path(self.model).resolve()))
@@ -224,6 +233,7 @@ class ControllerConfig:
         }
         if self.feedback == "cnn":
             d["model_path"] = self.model
+            d["kernels"] = self.kernels
         return d
 
     def to_dict(self) -> dict[str, Any]:
@@ -233,6 +243,7 @@ class ControllerConfig:
             "settings": dict(self.job()["settings"]),
             "feedback": self.feedback,
             "model": self.model,
+            "kernels": self.kernels,
             "update": self.update,
             "u_scale": self.u_scale,
         }

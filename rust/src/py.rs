@@ -270,7 +270,9 @@ fn job_output_to_dict(py: Python<'_>, out: JobOutput) -> PyResult<Bound<'_, PyDi
 }
 
 /// Models loaded once per batch and shared by its jobs.
-type ModelCache = std::collections::HashMap<std::path::PathBuf, Arc<crate::cnn::Cnn>>;
+/// Loaded CNN files of one call, by path and kernel set: a batch loads each once.
+type ModelCache =
+    std::collections::HashMap<(std::path::PathBuf, crate::cnn::Kernels), Arc<crate::cnn::Cnn>>;
 
 fn ffdl_from_dict(d: Option<&Bound<'_, PyDict>>) -> PyResult<FfdlSettings> {
     let def = FfdlSettings::default();
@@ -303,7 +305,8 @@ fn cfdl_from_dict(d: Option<&Bound<'_, PyDict>>) -> PyResult<CfdlSettings> {
 }
 
 /// `{"law": "ffdl"|"cfdl"|"pi"|"constant", "settings": {...}, "feedback": "measured"|"cnn",
-/// "model_path": str, "update": "sample"|"beat", "u_scale": rpm per unit of the law's output}`.
+/// "model_path": str, "kernels": "auto"|"avx512"|"avx2"|"portable", "update": "sample"|"beat",
+/// "u_scale": rpm per unit of the law's output}`.
 fn controller_from_dict(d: &Bound<'_, PyDict>, cache: &mut ModelCache) -> PyResult<ControllerSpec> {
     let py = d.py();
     let settings = match d.get_item("settings")? {
@@ -336,12 +339,21 @@ fn controller_from_dict(d: &Bound<'_, PyDict>, cache: &mut ModelCache) -> PyResu
         "measured" => Feedback::Measured,
         "cnn" => {
             let path: std::path::PathBuf = get(d, "model_path", None)?;
-            let model = if let Some(m) = cache.get(&path) {
+            let kernels: String = get(d, "kernels", Some("auto".to_string()))?;
+            let kernels = crate::cnn::Kernels::parse(&kernels).map_err(|e| err(py, &e))?;
+            let key = (path, kernels);
+            let model = if let Some(m) = cache.get(&key) {
                 Arc::clone(m)
             } else {
-                let p2 = path.clone();
-                let m = Arc::new(guard(py, move || crate::cnn::Cnn::load(&p2))?);
-                cache.insert(path, Arc::clone(&m));
+                let p2 = key.0.clone();
+                let m = Arc::new(guard(py, move || {
+                    let mut m = crate::cnn::Cnn::load(&p2)?;
+                    if kernels != crate::cnn::Kernels::Auto {
+                        m.set_kernels(kernels)?;
+                    }
+                    Ok(m)
+                })?);
+                cache.insert(key, Arc::clone(&m));
                 m
             };
             Feedback::Cnn(model)
