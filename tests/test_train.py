@@ -311,6 +311,16 @@ def test_train_command_writes_its_outputs(tmp_path: Path) -> None:
         "model_seed2.safetensors",
         "model_seed4.safetensors",
     ]
+    # --teacher: one network trained on the seed ensemble's estimates; the record names the teacher.
+    student = tmp_path / "student"
+    teacher = seeds_dir / "model.safetensors"
+    t_args = ["--teacher", str(teacher), "--teacher-weight", "0.75"]
+    assert main([*args[:3], "--out", str(student), *final_args, *t_args]) == 0
+    info = NumpyCnn.load(student / "model.safetensors").train_info
+    rec = info["teacher"]
+    assert rec["model"] == str(teacher.resolve()) and rec["weight"] == 0.75 and rec["members"] == 2
+    assert rec["checksum"] == ens.metadata["checksum"] and rec["agreement"]["n"] == info["windows"]
+    assert "teacher" in (student / "train.log").read_text()
 
 
 def test_train_command_refuses_bad_settings_before_writing(tmp_path: Path) -> None:
@@ -327,6 +337,10 @@ def test_train_command_refuses_bad_settings_before_writing(tmp_path: Path) -> No
         ["--final-seeds", "1,1"],
         ["--final-seeds", "a"],
         ["--final-seeds", "1,2", "--no-final"],
+        ["--teacher", "default"],  # with CV folds (the default --cv patient): refused
+        ["--cv", "none", "--teacher", "default", "--no-final"],
+        ["--cv", "none", "--teacher", "default", "--teacher-weight", "1.5"],
+        ["--cv", "none", "--teacher", str(tmp_path / "missing.safetensors")],
     ):
         try:
             code = main(["train", "--data", str(tmp_path), "--out", str(out), *bad])
@@ -334,6 +348,32 @@ def test_train_command_refuses_bad_settings_before_writing(tmp_path: Path) -> No
             code = e.code
         assert code == 2, bad
         assert not out.exists(), bad
+
+
+def test_teacher_targets_blend_the_teacher_and_the_labels(tmp_path: Path) -> None:
+    from lvadcore.export import load_estimator
+    from lvadcore.train import teacher_targets
+    from tiny_cnn import write_tiny_cnn
+
+    teacher = write_tiny_cnn(tmp_path / "t.safetensors", output_mean=9.0, output_std=3.0)
+    x, y = _random_windows(300)
+    est = load_estimator(teacher).predict(x)
+    assert np.std(est) > 0.1 and np.abs(est - y).max() > 1.0  # a teacher unlike the labels
+    t1, rec = teacher_targets(x, y, teacher, 1.0)
+    assert t1.dtype == np.float32 and np.allclose(t1, est, atol=1e-5)
+    assert rec["weight"] == 1.0 and rec["members"] == 1 and rec["agreement"]["n"] == 300
+    assert rec["agreement"]["rmse"] == pytest.approx(float(np.sqrt(np.mean((est - y) ** 2))), rel=1e-6)
+    t_half, _ = teacher_targets(x, y, teacher, 0.25)
+    assert np.allclose(t_half, 0.25 * est + 0.75 * y, atol=1e-5)
+    t0, rec0 = teacher_targets(x, y, teacher, 0.0)
+    assert np.array_equal(t0, y.astype(np.float32)) and rec0["agreement"] is None
+    for bad, field in ((-0.1, "teacher_weight"), (1.01, "teacher_weight"), (float("nan"), "teacher_weight")):
+        with pytest.raises(InvalidValueError) as e:
+            teacher_targets(x, y, teacher, bad)
+        assert e.value.field == field
+    with pytest.raises(InvalidValueError) as e:
+        teacher_targets(x[:, :500], y, teacher, 1.0)
+    assert e.value.field == "teacher" and "600" in str(e.value)
 
 
 def _random_windows(n: int) -> tuple[np.ndarray, np.ndarray]:

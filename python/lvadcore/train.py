@@ -477,6 +477,74 @@ def _load_member(path: Path, key: str) -> tuple[float, dict[str, float]] | None:
         return None
 
 
+def teacher_targets(
+    x: NDArray[np.float32],
+    y: NDArray[np.float32],
+    teacher: str | os.PathLike[str],
+    weight: float = 1.0,
+) -> tuple[NDArray[np.float32], dict[str, Any]]:
+    """Distillation targets for training a student network: `weight * teacher(x) + (1 - weight) * y`.
+
+    `teacher` is a CNN file (one network or an ensemble, e.g. the shipped two-network model), run by
+    the fastest engine there is (`lvadcore.export.load_estimator`: Rust when built). Training one
+    network on an ensemble's estimates (knowledge distillation) aims at the ensemble's accuracy at
+    one network's cost per beat. `weight` 1: the teacher's estimates alone; 0: the labels alone
+    (the targets are then `y`, bit for bit). Returns the float32 targets and a record of the teacher
+    (file, checksum, members, weight, its agreement with the labels on `x`, its training cohorts'
+    seeds and data), which `lvadcore train` stores in the student's train_info.
+
+    A teacher that was trained on a cohort has seen its labels: use it for a final fit, not for
+    cross-validation folds (whose validation patients it would leak)."""
+    from lvadcore.export import load_estimator, load_numpy
+
+    if not (isinstance(weight, int | float) and not isinstance(weight, bool) and 0.0 <= weight <= 1.0):
+        raise InvalidValueError(
+            f"invalid value for 'teacher_weight': {weight!r} (allowed: 0 <= weight <= 1)",
+            field="teacher_weight",
+            value=repr(weight),
+            allowed="0 <= weight <= 1",
+        )
+    path = Path(teacher)
+    info = load_numpy(path)  # checks the file; errors name it
+    if x.ndim != 2 or x.shape[1] != info.input_length:
+        raise InvalidValueError(
+            f"invalid value for 'teacher': {str(path)!r} takes windows of {info.input_length} samples, "
+            f"the data has {x.shape[1] if x.ndim == 2 else x.shape} (allowed: the same window length)",
+            field="teacher",
+            value=str(path),
+            allowed=f"input_length {x.shape[1] if x.ndim == 2 else '?'}",
+        )
+    y32 = np.asarray(y, dtype=np.float32)
+    record: dict[str, Any] = {
+        "model": str(path.resolve()),
+        "checksum": info.metadata.get("checksum"),
+        "members": int(info.metadata.get("members", "1")),
+        "weight": float(weight),
+    }
+    t_info = info.train_info
+    for key in ("cohort_seeds", "data"):
+        if key in t_info:
+            record[key] = t_info[key]
+    if weight == 0.0:
+        record["agreement"] = None
+        return y32.copy(), record
+    t0 = time.perf_counter()
+    est = np.asarray(load_estimator(path).predict(np.asarray(x, dtype=np.float32)), dtype=np.float64)
+    record["seconds"] = time.perf_counter() - t0
+    if not np.isfinite(est).all():
+        bad = int((~np.isfinite(est)).sum())
+        raise InvalidValueError(
+            f"invalid value for 'teacher': {str(path)!r} gives {bad} non-finite estimates on the data "
+            "(allowed: a model with finite estimates)",
+            field="teacher",
+            value=str(path),
+            allowed="finite estimates",
+        )
+    record["agreement"] = agreement(est, y32)
+    targets = weight * est + (1.0 - weight) * np.asarray(y32, dtype=np.float64)
+    return targets.astype(np.float32), record
+
+
 def distinct_rows(x: NDArray[np.float32], y: NDArray[np.float32]) -> NDArray[np.int64]:
     """Indices of the first row of every distinct (window, label) pair, in order (see
     `lvadcore.windows.copy_groups`)."""

@@ -6,6 +6,7 @@ import argparse
 import dataclasses
 import json
 import logging
+import math
 import os
 import sys
 import time
@@ -141,6 +142,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="also write ensemble.safetensors, the mean of the CV fold models (kept in DIR/folds, as "
         "with --resume); lvadcore evaluate and the closed loop take it like a one-network file",
     )
+    parser.add_argument(
+        "--teacher",
+        default=None,
+        metavar="FILE",
+        help="distillation: train the final model on this CNN file's estimates instead of the labels "
+        "('default': the shipped model), e.g. one network that reads like an ensemble at one network's "
+        "cost per beat; needs --cv none (a teacher has seen the folds' patients)",
+    )
+    parser.add_argument(
+        "--teacher-weight",
+        type=float,
+        default=1.0,
+        metavar="W",
+        help="with --teacher: the targets are W x teacher estimate + (1 - W) x label (1.0)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -227,6 +243,33 @@ def run(args: argparse.Namespace) -> int:
             value="set",
             allowed="with --cv random|patient",
         )
+    if args.teacher is not None and args.cv != "none":
+        raise InvalidValueError(
+            f"invalid value for 'teacher': {args.teacher!r} with --cv {args.cv} (allowed: with --cv none; "
+            "a teacher trained on the cohort has seen every fold's validation patients)",
+            field="teacher",
+            value=args.teacher,
+            allowed="with --cv none",
+        )
+    if args.teacher is not None and args.no_final:
+        raise InvalidValueError(
+            f"invalid value for 'teacher': {args.teacher!r} with --no-final (allowed: without --no-final; "
+            "the teacher's estimates are the final model's targets)",
+            field="teacher",
+            value=args.teacher,
+            allowed="without --no-final",
+        )
+    if not (math.isfinite(args.teacher_weight) and 0.0 <= args.teacher_weight <= 1.0):
+        raise InvalidValueError(
+            f"invalid value for 'teacher_weight': {args.teacher_weight!r} (allowed: 0 <= weight <= 1)",
+            field="teacher_weight",
+            value=repr(args.teacher_weight),
+            allowed="0 <= weight <= 1",
+        )
+    teacher = None
+    if args.teacher is not None:
+        teacher = export.DEFAULT_MODEL if args.teacher == "default" else Path(args.teacher)
+        export.load_numpy(teacher)  # a bad file fails here, before anything is written
     final_seeds = args.final_seeds or [args.seed]
     if args.final_seeds and args.no_final:
         raise InvalidValueError(
@@ -287,6 +330,32 @@ def run(args: argparse.Namespace) -> int:
         "train": dataclasses.asdict(cfg),
         "window_settings": dataclasses.asdict(settings),
     }
+    targets = windows.y
+    if teacher is not None:
+        from lvadcore.train import teacher_targets
+
+        targets, record = teacher_targets(windows.x, windows.y, teacher, args.teacher_weight)
+        info["teacher"] = record
+        # What the teacher was trained on shaped the student too: `lvadcore evaluate` refuses those
+        # cohorts as test cohorts.
+        extra = [v for v in record.get("cohort_seeds", []) if isinstance(v, int)]
+        info["cohort_seeds"] = sorted(set(info["cohort_seeds"]) | set(extra))
+        named = info["data"] if isinstance(info["data"], list) else [info["data"]]
+        t_data = record.get("data")
+        for d in [t_data] if isinstance(t_data, str) else t_data if isinstance(t_data, list) else []:
+            if isinstance(d, str) and d not in named:
+                named.append(d)
+        info["data"] = named[0] if len(named) == 1 else named
+        agree = record["agreement"]
+        log.info(
+            "teacher %s (%d member(s), weight %.2f): against the labels R %.4f RMSE %.3f bias %.3f",
+            record["model"],
+            record["members"],
+            record["weight"],
+            agree["r"] if agree else 1.0,
+            agree["rmse"] if agree else 0.0,
+            agree["bias"] if agree else 0.0,
+        )
     if args.cv != "none":
         prefix = f"cv_{args.cv}"
         done: list[dict[str, Any]] = []
@@ -359,7 +428,7 @@ def run(args: argparse.Namespace) -> int:
         log.info("final model: %d seeds (%s), %d at a time", len(final_seeds), args.final_seeds, seed_workers)
         members = fit_seeds(
             windows.x,
-            windows.y,
+            targets,
             final_seeds,
             out / "seeds",
             config=dataclasses.replace(cfg, threads=seed_threads),
@@ -385,7 +454,7 @@ def run(args: argparse.Namespace) -> int:
         )
     elif not args.no_final:
         cfg = dataclasses.replace(cfg, seed=final_seeds[0])
-        res_final = fit(windows.x, windows.y, config=cfg, progress=not args.no_progress, desc="final model")
+        res_final = fit(windows.x, targets, config=cfg, progress=not args.no_progress, desc="final model")
         fit_metrics = agreement(predict(res_final.model, windows.x), windows.y)
         info["final_fit"] = fit_metrics
         info["final_seconds"] = res_final.seconds
