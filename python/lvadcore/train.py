@@ -477,6 +477,17 @@ def _load_member(path: Path, key: str) -> tuple[float, dict[str, float]] | None:
         return None
 
 
+def check_teacher_weight(weight: object) -> None:
+    """Refuse a distillation weight outside [0, 1] (NaN included), naming the field."""
+    if not (isinstance(weight, int | float) and not isinstance(weight, bool) and 0.0 <= weight <= 1.0):
+        raise InvalidValueError(
+            f"invalid value for 'teacher_weight': {weight!r} (allowed: 0 <= weight <= 1)",
+            field="teacher_weight",
+            value=repr(weight),
+            allowed="0 <= weight <= 1",
+        )
+
+
 def teacher_targets(
     x: NDArray[np.float32],
     y: NDArray[np.float32],
@@ -497,13 +508,7 @@ def teacher_targets(
     cross-validation folds (whose validation patients it would leak)."""
     from lvadcore.export import load_estimator, load_numpy
 
-    if not (isinstance(weight, int | float) and not isinstance(weight, bool) and 0.0 <= weight <= 1.0):
-        raise InvalidValueError(
-            f"invalid value for 'teacher_weight': {weight!r} (allowed: 0 <= weight <= 1)",
-            field="teacher_weight",
-            value=repr(weight),
-            allowed="0 <= weight <= 1",
-        )
+    check_teacher_weight(weight)
     path = Path(teacher)
     info = load_numpy(path)  # checks the file; errors name it
     if x.ndim != 2 or x.shape[1] != info.input_length:
@@ -1029,6 +1034,7 @@ __all__ = [
     "SeedFit",
     "TrainConfig",
     "bf16_hardware",
+    "check_teacher_weight",
     "cross_validate",
     "fit",
     "fit_seeds",
@@ -1039,4 +1045,5 @@ __all__ = [
     "resolved_engine",
     "seed_model_path",
     "state_digest",
+    "teacher_targets",
 ]

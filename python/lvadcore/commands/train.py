@@ -6,7 +6,6 @@ import argparse
 import dataclasses
 import json
 import logging
-import math
 import os
 import sys
 import time
@@ -222,7 +221,15 @@ def run(args: argparse.Namespace) -> int:
     try:
         from lvadcore import export
         from lvadcore.metrics import agreement, table
-        from lvadcore.train import TrainConfig, cross_validate, fit, fit_seeds, fold_workers, predict
+        from lvadcore.train import (
+            TrainConfig,
+            check_teacher_weight,
+            cross_validate,
+            fit,
+            fit_seeds,
+            fold_workers,
+            predict,
+        )
     except ImportError as e:
         raise InvalidValueError(
             f"lvadcore train needs torch and safetensors ({e}); install them: pip install 'lvadcore[train]'",
@@ -259,13 +266,7 @@ def run(args: argparse.Namespace) -> int:
             value=args.teacher,
             allowed="without --no-final",
         )
-    if not (math.isfinite(args.teacher_weight) and 0.0 <= args.teacher_weight <= 1.0):
-        raise InvalidValueError(
-            f"invalid value for 'teacher_weight': {args.teacher_weight!r} (allowed: 0 <= weight <= 1)",
-            field="teacher_weight",
-            value=repr(args.teacher_weight),
-            allowed="0 <= weight <= 1",
-        )
+    check_teacher_weight(args.teacher_weight)
     teacher = None
     if args.teacher is not None:
         teacher = export.DEFAULT_MODEL if args.teacher == "default" else Path(args.teacher)
