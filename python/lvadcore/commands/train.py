@@ -456,7 +456,7 @@ def run(args: argparse.Namespace) -> int:
     elif not args.no_final:
         cfg = dataclasses.replace(cfg, seed=final_seeds[0])
         res_final = fit(windows.x, targets, config=cfg, progress=not args.no_progress, desc="final model")
-        fit_metrics = agreement(predict(res_final.model, windows.x), windows.y)
+        fit_metrics = agreement(predict(res_final.model, windows.x, engine="rust"), windows.y)
         info["final_fit"] = fit_metrics
         info["final_seconds"] = res_final.seconds
         digest = export.save(res_final.model, out / "model.safetensors", train_info=info)
