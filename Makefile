@@ -51,7 +51,7 @@ demo-sim: build ## the nominal patient at six speeds: table + figure in demo-out
 
 test: build ## cargo test --release and pytest
 	$(CARGO_ENV) cargo test --release
-	$(PY) -m pytest -q --durations=15
+	$(PY) -m pytest -q -n 2 --dist loadgroup --durations=15
 
 lint: venv ## cargo fmt --check, clippy -D warnings (with and without pyo3), ruff, mypy, stubtest
 	cargo fmt --all --check

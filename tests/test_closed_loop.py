@@ -25,6 +25,11 @@ NOMINAL = list(_core.preset_values("default"))
 FS = _core.DEFAULT_FS
 
 
+# Its module fixtures are costly: `make test` (pytest -n 2 --dist loadgroup) keeps the tests of
+# this file on one worker, so they are built once.
+pytestmark = pytest.mark.xdist_group("test_closed_loop")
+
+
 @pytest.fixture(scope="module")
 def model(tmp_path_factory: pytest.TempPathFactory) -> str:
     return str(write_tiny_cnn(tmp_path_factory.mktemp("cnn") / "tiny.safetensors"))
