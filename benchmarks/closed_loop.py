@@ -76,8 +76,8 @@ def main() -> None:
     ]
     if args.compare_kernels:
         others = []
-        for other in KERNELS[1:]:
-            if other == k:
+        for other in KERNELS:
+            if other in (k, "auto"):
                 continue
             try:
                 cfg = ControllerConfig(feedback="cnn", model=str(model), kernels=other)

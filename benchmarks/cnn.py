@@ -24,7 +24,8 @@ from bench_json import emit
 from lvadcore import _core
 from lvadcore.errors import InvalidValueError
 
-KERNELS = ("avx512", "avx2", "portable")
+# Every named kernel set but "auto" (which is one of them).
+KERNELS = tuple(k for k in _core.KERNELS if k != "auto")
 
 
 def _figures(per: list[float], model: Any, windows: int, repeats: int) -> dict[str, Any]:

@@ -11,7 +11,7 @@ import pytest
 
 from lvadcore import _core
 from lvadcore.cohort import make_cohort
-from lvadcore.control import ControllerConfig
+from lvadcore.control import KERNELS, ControllerConfig
 from lvadcore.protocol import Protocol
 from lvadcore.scenarios import TABLE2, table2
 from tiny_cnn import write_tiny_cnn
@@ -23,11 +23,6 @@ CH = {n: i for i, (n, _) in enumerate(_core.channels())}
 BC = {n: i for i, (n, _) in enumerate(_core.beat_columns())}
 NOMINAL = list(_core.preset_values("default"))
 FS = _core.DEFAULT_FS
-
-
-# Its module fixtures are costly: `make test` (pytest -n 2 --dist loadgroup) keeps the tests of
-# this file on one worker, so they are built once.
-pytestmark = pytest.mark.xdist_group("test_closed_loop")
 
 
 @pytest.fixture(scope="module")
@@ -208,7 +203,7 @@ def test_kernel_sets_give_the_same_loop(nominal_tuned: float) -> None:
     from lvadcore.export import DEFAULT_MODEL
 
     runs = {}
-    for k in ("auto", "avx512", "avx2", "portable"):
+    for k in KERNELS:
         try:
             cfg = ControllerConfig(feedback="cnn", model=str(DEFAULT_MODEL), kernels=k)
         except InvalidValueError as e:  # a set this CPU lacks is refused, naming the field

@@ -22,11 +22,6 @@ SHORT = Protocol(kind="paper", t_pump_on=10.0, t_control=25.0, t_scenario=30.0, 
 SCENARIOS = "falling_svr,rising_pvr"
 
 
-# Its module fixtures are costly: `make test` (pytest -n 2 --dist loadgroup) keeps the tests of
-# this file on one worker, so they are built once.
-pytestmark = pytest.mark.xdist_group("test_evaluate")
-
-
 @pytest.fixture(scope="module")
 def model(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return write_tiny_cnn(tmp_path_factory.mktemp("cnn") / "tiny.safetensors", output_mean=4.0)

@@ -44,11 +44,6 @@ def _windows(n: int, seed: int = 1) -> np.ndarray:
     return (x + 0.05 * rng.standard_normal((n, 600))).astype(np.float32)
 
 
-# Its module fixtures are costly: `make test` (pytest -n 2 --dist loadgroup) keeps the tests of
-# this file on one worker, so they are built once.
-pytestmark = pytest.mark.xdist_group("test_export")
-
-
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory: pytest.TempPathFactory) -> tuple[PreloadCnn, Path]:
     m = _trained_like()

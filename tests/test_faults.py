@@ -42,11 +42,6 @@ INSTANT = [f.name for f in FAULTS.values() if f.detect == "instant"]
 SUCTION = "suction detected in the pump flow"
 
 
-# Its module fixtures are costly: `make test` (pytest -n 2 --dist loadgroup) keeps the tests of
-# this file on one worker, so they are built once.
-pytestmark = pytest.mark.xdist_group("test_faults")
-
-
 @pytest.fixture(scope="module")
 def campaign(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any], int]:
     out = tmp_path_factory.mktemp("faults")

@@ -16,11 +16,6 @@ RUNS = 2000
 HARNESSES = ("fuzz_toml.py", "fuzz_weights.py")
 
 
-# Its module fixtures are costly: `make test` (pytest -n 2 --dist loadgroup) keeps the tests of
-# this file on one worker, so they are built once.
-pytestmark = pytest.mark.xdist_group("test_fuzz")
-
-
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[int, str, Path]]:
     """Both harnesses at once, each in its own process: (exit status, output, artifact directory)."""

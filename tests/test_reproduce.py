@@ -38,11 +38,6 @@ def tiny(**changes: dict[str, Any]) -> dict[str, dict[str, Any]]:
     return merge(defaults(), user)
 
 
-# Its module fixtures are costly: `make test` (pytest -n 2 --dist loadgroup) keeps the tests of
-# this file on one worker, so they are built once.
-pytestmark = pytest.mark.xdist_group("test_reproduce")
-
-
 @pytest.fixture(scope="module")
 def study(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, dict[str, Any]]]:
     out = tmp_path_factory.mktemp("reproduce") / "out"

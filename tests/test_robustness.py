@@ -45,11 +45,6 @@ def _labelled(model: Path, n: int = 400, seed: int = 0) -> Windows:
     return Windows(**{**{f: getattr(w, f) for f in w.__dataclass_fields__}, "y": y})
 
 
-# Its module fixtures are costly: `make test` (pytest -n 2 --dist loadgroup) keeps the tests of
-# this file on one worker, so they are built once.
-pytestmark = pytest.mark.xdist_group("test_robustness")
-
-
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return write_tiny_cnn(tmp_path_factory.mktemp("cnn") / "tiny.safetensors")

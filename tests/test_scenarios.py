@@ -220,11 +220,6 @@ def _run(s: sc.Scenario) -> tuple[dict[str, float], dict[str, float]]:
     )
 
 
-# Its module fixtures are costly: `make test` (pytest -n 2 --dist loadgroup) keeps the tests of
-# this file on one worker, so they are built once.
-pytestmark = pytest.mark.xdist_group("test_scenarios")
-
-
 @pytest.fixture(scope="module")
 def effects() -> dict[str, tuple[dict[str, float], dict[str, float]]]:
     runs = {name: _run(s) for name, s in sc.table2().items()}

@@ -24,11 +24,6 @@ FS = 200.0
 T_ON = 25.0
 
 
-# Its module fixtures are costly: `make test` (pytest -n 2 --dist loadgroup) keeps the tests of
-# this file on one worker, so they are built once.
-pytestmark = pytest.mark.xdist_group("test_windows")
-
-
 @pytest.fixture(scope="module")
 def run() -> dict[str, np.ndarray]:
     params = _core.preset_values("default")

@@ -14,6 +14,7 @@ __all__ = [
     "DEFAULT_FS",
     "DEFAULT_SCHEME",
     "DEFAULT_U_SCALE",
+    "KERNELS",
     "SPEED_MAX_RPM",
     "SPEED_MIN_RPM",
     "BatchRunner",
@@ -44,6 +45,7 @@ DEFAULT_DT: float
 DEFAULT_SCHEME: str
 DEFAULT_FS: float
 DEFAULT_U_SCALE: float
+KERNELS: tuple[str, ...]
 
 class _ParamRow(TypedDict):
     name: str

@@ -43,8 +43,9 @@ UpdateRate = Literal["sample", "beat"]
 LAWS: tuple[Law, ...] = ("ffdl", "cfdl", "pi", "constant")
 FEEDBACKS: tuple[FeedbackSource, ...] = ("measured", "cnn")
 UPDATES: tuple[UpdateRate, ...] = ("sample", "beat")
-#: CNN inference kernel sets (`_core.CnnModel`): "auto" is the fastest this CPU runs.
-KERNELS: tuple[str, ...] = ("auto", "avx512", "avx2", "portable")
+#: CNN inference kernel sets (`_core.CnnModel`, in order of preference): "auto" is the fastest this
+#: CPU runs.
+KERNELS: tuple[str, ...] = _core.KERNELS
 
 #: Settings each law accepts (the keys of the job's `controller.settings`).
 SETTINGS: Mapping[Law, tuple[str, ...]] = MappingProxyType(
@@ -206,9 +207,8 @@ class ControllerConfig:
                 )
             from lvadcore.export import load_rust
 
-            load_rust(path)  # the format, shape and checksum checks, before any batch
-            if self.kernels != "auto":
-                _core.CnnModel(str(path), kernels=self.kernels)  # refuses a set this CPU lacks
+            # The format, shape and checksum checks, and a kernel set this CPU lacks, before any batch.
+            load_rust(path, self.kernels)
             object.__setattr__(self, "model", str(path.resolve()))
         elif self.model is not None:
             object.__setattr__(self, "model", str(Path(self.model).resolve()))

@@ -569,17 +569,18 @@ def numpy_forward(path: str | Path, windows: NDArray[np.floating[Any]]) -> NDArr
     return load_numpy(path).predict(windows)
 
 
-def load_rust(path: str | Path = DEFAULT_MODEL) -> Any:
-    """The Rust `_core.CnnModel` of a CNN file; its errors name the file."""
+def load_rust(path: str | Path = DEFAULT_MODEL, kernels: str = "auto") -> Any:
+    """The Rust `_core.CnnModel` of a CNN file, running `kernels` (`_core.KERNELS`); its errors
+    name the file."""
     from lvadcore import _core
 
     # The numpy checks first: they bound every layer and activation size against the file, which the
     # Rust loader does only after allocating from the header's numbers (a crafted file could abort).
     load_numpy(path)
     try:
-        return _core.CnnModel(str(path))
+        return _core.CnnModel(str(path), kernels=kernels)
     except LvadError as e:
-        if str(path) in str(e):
+        if str(path) in str(e) or e.field == "kernels":  # a kernel set is about the CPU, not the file
             raise
         raise type(e)(
             f"invalid CNN model file {str(path)!r}: {e} (allowed: a '{FORMAT}' safetensors file)",

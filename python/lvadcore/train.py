@@ -506,27 +506,28 @@ def teacher_targets(
 
     A teacher that was trained on a cohort has seen its labels: use it for a final fit, not for
     cross-validation folds (whose validation patients it would leak)."""
-    from lvadcore.export import load_estimator, load_numpy
+    from lvadcore.export import load_estimator
 
     check_teacher_weight(weight)
     path = Path(teacher)
-    info = load_numpy(path)  # checks the file; errors name it
-    if x.ndim != 2 or x.shape[1] != info.input_length:
+    engine = load_estimator(path)  # checks the file; errors name it
+    if x.ndim != 2 or x.shape[1] != engine.input_length:
         raise InvalidValueError(
-            f"invalid value for 'teacher': {str(path)!r} takes windows of {info.input_length} samples, "
+            f"invalid value for 'teacher': {str(path)!r} takes windows of {engine.input_length} samples, "
             f"the data has {x.shape[1] if x.ndim == 2 else x.shape} (allowed: the same window length)",
             field="teacher",
             value=str(path),
             allowed=f"input_length {x.shape[1] if x.ndim == 2 else '?'}",
         )
     y32 = np.asarray(y, dtype=np.float32)
+    meta = engine.metadata
     record: dict[str, Any] = {
         "model": str(path.resolve()),
-        "checksum": info.metadata.get("checksum"),
-        "members": int(info.metadata.get("members", "1")),
+        "checksum": meta.get("checksum"),
+        "members": int(meta.get("members", "1")),
         "weight": float(weight),
     }
-    t_info = info.train_info
+    t_info = json.loads(meta.get("train_info", "{}"))
     for key in ("cohort_seeds", "data"):
         if key in t_info:
             record[key] = t_info[key]
@@ -534,7 +535,7 @@ def teacher_targets(
         record["agreement"] = None
         return y32.copy(), record
     t0 = time.perf_counter()
-    est = np.asarray(load_estimator(path).predict(np.asarray(x, dtype=np.float32)), dtype=np.float64)
+    est = np.asarray(engine.predict(np.asarray(x, dtype=np.float32)), dtype=np.float64)
     record["seconds"] = time.perf_counter() - t0
     if not np.isfinite(est).all():
         bad = int((~np.isfinite(est)).sum())

@@ -269,8 +269,7 @@ fn job_output_to_dict(py: Python<'_>, out: JobOutput) -> PyResult<Bound<'_, PyDi
     }
 }
 
-/// Models loaded once per batch and shared by its jobs.
-/// Loaded CNN files of one call, by path and kernel set: a batch loads each once.
+/// CNN files loaded once per batch and shared by its jobs, by path and kernel set.
 type ModelCache =
     std::collections::HashMap<(std::path::PathBuf, crate::cnn::Kernels), Arc<crate::cnn::Cnn>>;
 
@@ -340,19 +339,13 @@ fn controller_from_dict(d: &Bound<'_, PyDict>, cache: &mut ModelCache) -> PyResu
         "cnn" => {
             let path: std::path::PathBuf = get(d, "model_path", None)?;
             let kernels: String = get(d, "kernels", Some("auto".to_string()))?;
-            let kernels = crate::cnn::Kernels::parse(&kernels).map_err(|e| err(py, &e))?;
+            let kernels = parse_kernels(py, &kernels)?;
             let key = (path, kernels);
             let model = if let Some(m) = cache.get(&key) {
                 Arc::clone(m)
             } else {
                 let p2 = key.0.clone();
-                let m = Arc::new(guard(py, move || {
-                    let mut m = crate::cnn::Cnn::load(&p2)?;
-                    if kernels != crate::cnn::Kernels::Auto {
-                        m.set_kernels(kernels)?;
-                    }
-                    Ok(m)
-                })?);
+                let m = Arc::new(load_cnn(py, kernels, move || crate::cnn::Cnn::load(&p2))?);
                 cache.insert(key, Arc::clone(&m));
                 m
             };
@@ -798,14 +791,28 @@ impl CnnModel {
         kernels: &str,
         load: impl FnOnce() -> crate::Result<crate::cnn::Cnn> + Send,
     ) -> PyResult<Self> {
-        let kernels = crate::cnn::Kernels::parse(kernels).map_err(|e| err(py, &e))?;
-        let inner = guard(py, move || {
-            let mut m = load()?;
-            m.set_kernels(kernels)?;
-            Ok(m)
-        })?;
+        let inner = load_cnn(py, parse_kernels(py, kernels)?, load)?;
         Ok(CnnModel { inner })
     }
+}
+
+/// The kernel set named `name` (`Kernels::parse`), its error raised as Python's.
+fn parse_kernels(py: Python<'_>, name: &str) -> PyResult<crate::cnn::Kernels> {
+    crate::cnn::Kernels::parse(name).map_err(|e| err(py, &e))
+}
+
+/// The model `load` reads (without the GIL), set to run `kernels`: what `CnnModel` and the
+/// closed-loop jobs load.
+fn load_cnn(
+    py: Python<'_>,
+    kernels: crate::cnn::Kernels,
+    load: impl FnOnce() -> crate::Result<crate::cnn::Cnn> + Send,
+) -> PyResult<crate::cnn::Cnn> {
+    guard(py, move || {
+        let mut m = load()?;
+        m.set_kernels(kernels)?;
+        Ok(m)
+    })
 }
 
 #[pymethods]
@@ -1092,6 +1099,13 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("DEFAULT_SCHEME", sim::DEFAULT_SCHEME.name())?;
     m.add("DEFAULT_FS", sim::DEFAULT_FS)?;
     m.add("DEFAULT_U_SCALE", DEFAULT_U_SCALE)?;
+    m.add(
+        "KERNELS",
+        PyTuple::new(
+            m.py(),
+            crate::cnn::Kernels::ALL.map(crate::cnn::Kernels::name),
+        )?,
+    )?;
     m.add_function(wrap_pyfunction!(parameter_table, m)?)?;
     m.add_function(wrap_pyfunction!(preset_names, m)?)?;
     m.add_function(wrap_pyfunction!(preset_values, m)?)?;

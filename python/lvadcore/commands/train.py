@@ -187,6 +187,12 @@ def _cohort_seeds(data: list[str]) -> list[int]:
     return seeds
 
 
+def _names(data: object) -> list[str]:
+    """The directories a train_info's "data" names: one path, a list of them, or none."""
+    items = [data] if isinstance(data, str) else data if isinstance(data, list) else []
+    return [d for d in items if isinstance(d, str)]
+
+
 def _log(out: Path) -> logging.Logger:
     log = logging.getLogger("lvadcore.train")
     log.setLevel(logging.INFO)
@@ -341,21 +347,18 @@ def run(args: argparse.Namespace) -> int:
         # cohorts as test cohorts.
         extra = [v for v in record.get("cohort_seeds", []) if isinstance(v, int)]
         info["cohort_seeds"] = sorted(set(info["cohort_seeds"]) | set(extra))
-        named = info["data"] if isinstance(info["data"], list) else [info["data"]]
-        t_data = record.get("data")
-        for d in [t_data] if isinstance(t_data, str) else t_data if isinstance(t_data, list) else []:
-            if isinstance(d, str) and d not in named:
-                named.append(d)
+        named = _names(info["data"])
+        named += [d for d in _names(record.get("data")) if d not in named]
         info["data"] = named[0] if len(named) == 1 else named
-        agree = record["agreement"]
+        agree = record["agreement"] or {"r": 1.0, "rmse": 0.0, "bias": 0.0}  # weight 0: the labels
         log.info(
             "teacher %s (%d member(s), weight %.2f): against the labels R %.4f RMSE %.3f bias %.3f",
             record["model"],
             record["members"],
             record["weight"],
-            agree["r"] if agree else 1.0,
-            agree["rmse"] if agree else 0.0,
-            agree["bias"] if agree else 0.0,
+            agree["r"],
+            agree["rmse"],
+            agree["bias"],
         )
     if args.cv != "none":
         prefix = f"cv_{args.cv}"
