@@ -124,6 +124,21 @@ def test_unseen_checks_read_every_training_cohort_the_model_names(model: Path, t
     assert _check_unseen(make_cohort(2, seed=1), only_seeds, None, None)["train_seeds"] == [4]
 
 
+def test_unseen_checks_read_the_members_of_a_hand_made_ensemble(model: Path, tmp_path: Path) -> None:
+    """An ensemble saved without a train_info of its own (`save_ensemble` of other runs' networks)
+    still refuses the cohorts its members were trained on."""
+    from lvadcore.export import read_safetensors, save_ensemble, write_safetensors
+
+    other = write_tiny_cnn(tmp_path / "other.safetensors", seed=1)
+    tensors, meta = read_safetensors(other)
+    write_safetensors(tensors, {**meta, "train_info": json.dumps({"cohort_seeds": [12]})}, other)
+    ens = tmp_path / "ens.safetensors"
+    save_ensemble([model, other], ens)
+    with pytest.raises(InvalidValueError, match="seed"):
+        _check_unseen(make_cohort(2, seed=12), ens, None, None)
+    assert 12 in _check_unseen(make_cohort(2, seed=13), ens, None, None)["train_seeds"]
+
+
 def test_bad_arguments_are_typed(model: Path) -> None:
     with pytest.raises(UnknownNameError):
         evaluate(model, n_patients=1, scenarios="nope", protocol=SHORT, progress=False)

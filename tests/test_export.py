@@ -306,3 +306,77 @@ def test_malformed_ensembles_are_refused(ensemble: tuple[list[Path], Path], tmp_
             NumpyEnsemble.load(bad)
         with pytest.raises(FormatError):  # the Rust loader, behind the numpy checks
             load_rust(bad)
+
+
+def test_ensembles_join_as_their_networks_and_none_twice(
+    ensemble: tuple[list[Path], Path], tmp_path: Path
+) -> None:
+    """An ensemble file given as a member adds each of its networks (the result is the mean over all
+    of them), and a network that would count twice is refused before anything is written."""
+    from lvadcore.errors import InvalidValueError
+    from lvadcore.export import NumpyEnsemble, load_numpy, save_ensemble
+
+    members, path = ensemble
+    x = _windows(200, seed=6)
+    first_two = tmp_path / "two.safetensors"
+    save_ensemble(members[:2], first_two)
+    joined = tmp_path / "joined.safetensors"
+    save_ensemble([first_two, members[2]], joined)
+    ens = load_numpy(joined)
+    assert isinstance(ens, NumpyEnsemble) and len(ens.members) == 3
+    assert ens.metadata["checksum"] == load_numpy(path).metadata["checksum"]  # the same three networks
+    np.testing.assert_allclose(ens.predict(x), load_numpy(path).predict(x), rtol=0, atol=1e-12)
+    for dup in ([members[0], members[0]], [first_two, members[1]]):
+        with pytest.raises(InvalidValueError, match="each network once") as e:
+            save_ensemble(dup, tmp_path / "dup.safetensors")
+        assert e.value.field == "members[1]"
+    assert not (tmp_path / "dup.safetensors").exists()
+
+
+def test_training_cohorts_of_a_file_and_its_members(tmp_path: Path) -> None:
+    """What an ensemble records of its training cohorts is the union over its own train_info and its
+    members' (in order, no repeats, wrong types skipped), so a hand-made ensemble keeps its networks'."""
+    from lvadcore.export import load_numpy, save_ensemble, training_cohorts
+
+    a, b = tmp_path / "a.safetensors", tmp_path / "b.safetensors"
+    save(_trained_like(0), a, train_info={"data": "/d/one", "cohort_seeds": [1]})
+    save(_trained_like(1), b, train_info={"data": ["/d/one", "/d/two", 3], "cohort_seeds": [2, 1, True, "4"]})
+    assert training_cohorts(load_numpy(a).metadata) == (["/d/one"], [1])
+    ens = tmp_path / "ens.safetensors"
+    save_ensemble([a, b], ens, train_info={"cohort_seeds": [7]})
+    assert training_cohorts(load_numpy(ens).metadata) == (["/d/one", "/d/two"], [7, 1, 2])
+    assert training_cohorts({"train_info": "not json"}) == ([], [])
+    assert training_cohorts({"train_info": "[1, 2]"}) == ([], [])
+
+
+def test_ensemble_command(
+    ensemble: tuple[list[Path], Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`lvadcore ensemble` writes the combined file with the union of the members' training cohorts,
+    and refuses, before writing, an existing output (unless --force), an output that is a member, and
+    a network given twice."""
+    from lvadcore.cli import main
+    from lvadcore.export import NumpyEnsemble, load_numpy, training_cohorts
+
+    _, path = ensemble
+    a = tmp_path / "a.safetensors"
+    save(_trained_like(5), a, train_info={"data": "/d/a", "cohort_seeds": [11]})
+    out = tmp_path / "out.safetensors"
+    assert main(["ensemble", str(path), str(a), "--out", str(out), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    ens = load_numpy(out)
+    assert doc["networks"] == 4 and doc["checksum"] == ens.metadata["checksum"]
+    info = json.loads(ens.metadata["train_info"])
+    assert [f["file"] for f in info["ensemble_of"]] == [str(path.resolve()), str(a.resolve())]
+    assert len(info["ensemble_of"][0]["networks"]) == 3 and info["cohort_seeds"] == [11]
+    assert training_cohorts(ens.metadata) == (["/d/a"], [11])
+    before = out.read_bytes()
+    assert main(["ensemble", str(a), "--out", str(out)]) == 2  # exists
+    assert main(["ensemble", str(out), "--out", str(out), "--force"]) == 2  # a member
+    assert main(["ensemble", str(a), str(a), "--out", str(tmp_path / "dup.safetensors")]) == 2
+    err = capsys.readouterr().err
+    assert "exists" in err and "members[0]" in err and "each network once" in err
+    assert out.read_bytes() == before and not (tmp_path / "dup.safetensors").exists()
+    assert main(["ensemble", str(a), "--out", str(out), "--force"]) == 0
+    one = load_numpy(out)
+    assert isinstance(one, NumpyEnsemble) and len(one.members) == 1

@@ -13,6 +13,7 @@ from typing import Protocol
 from lvadcore import __version__
 from lvadcore.commands import cohort, estimate, evaluate, params, reproduce, simulate, train
 from lvadcore.commands import conformal as conformal_cmd
+from lvadcore.commands import ensemble as ensemble_cmd
 from lvadcore.commands import faults as faults_cmd
 from lvadcore.commands import robustness as robustness_cmd
 from lvadcore.errors import LvadError, SimulationError
@@ -27,7 +28,7 @@ class Command(Protocol):
 
 
 # Each later subcommand (cohort, train, evaluate, reproduce) is one more module in this tuple.
-COMMANDS: tuple[Command, ...] = (simulate, params, cohort, train, estimate, evaluate, reproduce)
+COMMANDS: tuple[Command, ...] = (simulate, params, cohort, train, ensemble_cmd, estimate, evaluate, reproduce)
 COMMANDS += (robustness_cmd, conformal_cmd)  # estimator robustness and prediction intervals (issue 7)
 COMMANDS += (faults_cmd,)  # the fault campaign of the supervised loop (issue 7)
 

@@ -41,6 +41,7 @@ from lvadcore.batch import stream
 from lvadcore.cohort import Cohort, check_disjoint, make_cohort
 from lvadcore.control import ControllerConfig
 from lvadcore.errors import FormatError, InvalidValueError
+from lvadcore.export import training_cohorts
 from lvadcore.metrics import COLUMNS, agreement
 from lvadcore.protocol import Protocol
 from lvadcore.result import CONGESTION_ABOVE_MMHG, SUCTION_BELOW_MMHG
@@ -202,17 +203,10 @@ def _model_training(model: Path) -> tuple[list[Path], set[int]]:
     (`cohort_seeds`, written by `lvadcore train`), so the check holds where the data are absent."""
     try:
         meta = _core.CnnModel(str(model)).metadata
-        info = json.loads(meta.get("train_info", "{}"))
     except (ValueError, AttributeError):
         return [], set()
-    if not isinstance(info, dict):
-        return [], set()
-    data = info.get("data")
-    named = [data] if isinstance(data, str) else data if isinstance(data, list) else []
-    dirs = [Path(d) for d in named if isinstance(d, str) and (Path(d) / "manifest.json").is_file()]
-    recorded = info.get("cohort_seeds")
-    seeds = {int(v) for v in recorded if isinstance(v, int)} if isinstance(recorded, list) else set()
-    return dirs, seeds
+    named, seeds = training_cohorts(meta)
+    return [Path(d) for d in named if (Path(d) / "manifest.json").is_file()], set(seeds)
 
 
 def _check_unseen(

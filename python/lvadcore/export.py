@@ -30,7 +30,7 @@ import hashlib
 import json
 import os
 import struct
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -177,27 +177,66 @@ def ensemble_checksum(member_checksums: Sequence[str]) -> str:
     return hashlib.sha256("".join(member_checksums).encode("ascii")).hexdigest()
 
 
+def training_cohorts(metadata: Mapping[str, str]) -> tuple[list[str], list[int]]:
+    """The training cohorts a CNN file's metadata records: the dataset directories that its
+    train_info's "data" names (one path or a list) and its "cohort_seeds" (`lvadcore train` writes
+    both), read from the file's own train_info and, in an ensemble, from every member's as well (an
+    ensemble made of other runs' networks may record none of its own). In order, without repeats;
+    entries of the wrong type are skipped."""
+    members = [k for k in metadata if k.startswith("members.") and k.endswith(".train_info")]
+    keys = ["train_info", *sorted(members, key=lambda k: (len(k), k))]  # member 0, 1, ..., 10, ...
+    dirs: list[str] = []
+    seeds: list[int] = []
+    for key in keys:
+        try:
+            info = json.loads(metadata.get(key, "{}"))
+        except ValueError:
+            continue
+        if not isinstance(info, dict):
+            continue
+        data = info.get("data")
+        for d in [data] if isinstance(data, str) else data if isinstance(data, list) else []:
+            if isinstance(d, str) and d not in dirs:
+                dirs.append(d)
+        recorded = info.get("cohort_seeds")
+        for v in recorded if isinstance(recorded, list) else []:
+            if isinstance(v, int) and not isinstance(v, bool) and v not in seeds:
+                seeds.append(v)
+    return dirs, seeds
+
+
 def save_ensemble(
     members: Sequence[str | Path], path: str | Path, *, train_info: dict[str, Any] | None = None
 ) -> str:
-    """Write the ensemble of the one-network files `members` to `path` (format
-    "lvadcore-cnn-ensemble-1": its estimate is the mean of the members'); returns its checksum.
+    """Write the ensemble of the CNN files `members` to `path` (format "lvadcore-cnn-ensemble-1": its
+    estimate is the mean of the members'); returns its checksum.
 
-    Each member is checked as `NumpyCnn.load` checks a file, and all must share the input length
-    and sampling rate. Member m's tensors and metadata are stored under `members.{m}.`, unchanged, so
-    each keeps its own normalisation and checksum. Needs numpy only."""
+    A member file is one network, or an ensemble whose networks all join (so the shipped ensemble
+    and one more network make a three-network file). Each network is checked as `NumpyCnn.load`
+    checks a file; all must share the input length and sampling rate, and none may appear twice (the
+    same checksum: it would count double in the mean). Network m's tensors and metadata are stored
+    under `members.{m}.`, unchanged, so each keeps its own normalisation, checksum and train_info.
+    Needs numpy only."""
     from lvadcore import __version__
 
-    if not 1 <= len(members) <= MAX_MEMBERS:
+    nets: list[NumpyCnn] = []
+    source: list[int] = []  # the index in `members` of the file each network came from
+    for i, m in enumerate(members):
+        loaded = load_numpy(m)
+        found = loaded.members if isinstance(loaded, NumpyEnsemble) else [loaded]
+        nets += found
+        source += [i] * len(found)
+    if not 1 <= len(nets) <= MAX_MEMBERS:
         raise InvalidValueError(
-            f"invalid value for 'members': {len(members)} files (allowed: 1 to {MAX_MEMBERS})",
+            f"invalid value for 'members': {len(members)} files with {len(nets)} networks "
+            f"(allowed: 1 to {MAX_MEMBERS} networks)",
             field="members",
-            value=str(len(members)),
-            allowed=f"1..{MAX_MEMBERS} files",
+            value=str(len(nets)),
+            allowed=f"1..{MAX_MEMBERS} networks",
         )
-    nets = [NumpyCnn.load(m) for m in members]
     first = nets[0]
-    for i, net in enumerate(nets):
+    seen: dict[str, int] = {}
+    for net, i in zip(nets, source, strict=True):
         for key in ("input_length", "fs"):
             if net.metadata.get(key) != first.metadata.get(key):
                 raise InvalidValueError(
@@ -207,6 +246,16 @@ def save_ensemble(
                     value=str(net.metadata.get(key)),
                     allowed=str(first.metadata.get(key)),
                 )
+        digest = net.metadata["checksum"]
+        if digest in seen:
+            raise InvalidValueError(
+                f"invalid value for 'members[{i}]': {net.path!r} holds network {digest[:12]}..., "
+                f"which members[{seen[digest]}] holds too (allowed: each network once)",
+                field=f"members[{i}]",
+                value=digest,
+                allowed="distinct networks",
+            )
+        seen[digest] = i
     tensors = {f"members.{m}.{k}": t for m, net in enumerate(nets) for k, t in net.tensors.items()}
     meta = {f"members.{m}.{k}": v for m, net in enumerate(nets) for k, v in net.metadata.items()}
     digest = ensemble_checksum([net.metadata["checksum"] for net in nets])

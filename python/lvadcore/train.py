@@ -506,7 +506,7 @@ def teacher_targets(
 
     A teacher that was trained on a cohort has seen its labels: use it for a final fit, not for
     cross-validation folds (whose validation patients it would leak)."""
-    from lvadcore.export import load_estimator
+    from lvadcore.export import load_estimator, training_cohorts
 
     check_teacher_weight(weight)
     path = Path(teacher)
@@ -527,10 +527,11 @@ def teacher_targets(
         "members": int(meta.get("members", "1")),
         "weight": float(weight),
     }
-    t_info = json.loads(meta.get("train_info", "{}"))
-    for key in ("cohort_seeds", "data"):
-        if key in t_info:
-            record[key] = t_info[key]
+    dirs, seeds = training_cohorts(meta)
+    if seeds:
+        record["cohort_seeds"] = seeds
+    if dirs:
+        record["data"] = dirs[0] if len(dirs) == 1 else dirs
     if weight == 0.0:
         record["agreement"] = None
         return y32.copy(), record
