@@ -325,7 +325,7 @@ def test_missing_data_dir_is_a_format_error(tiny: Path, tmp_path: Path) -> None:
 # ------------------------------------------------------------------ noise augmentation in training
 
 
-def _two_step_digest(**kw: float) -> str:
+def _two_step_digest(**kw: float | bool) -> str:
     """State digest of a 2-iteration fit of a tiny network on 24 random windows (seed 0)."""
     from lvadcore.model import CnnConfig, ConvSpec
     from lvadcore.train import TrainConfig, fit, state_digest
@@ -347,6 +347,25 @@ def test_noise_augmentation_is_off_by_default_seeded_and_changes_training() -> N
     assert off == zero
     assert on1 == on2 and on1 != off
     assert TrainConfig().noise_sd == 0.0
+
+
+def test_uniform_noise_levels_are_seeded_and_differ_from_one_level() -> None:
+    """noise_uniform draws each window's SD from U(0, noise_sd): seeded, another training than one
+    level, off by default (False leaves the weights of fixed-level noise unchanged), and refused
+    without noise."""
+    pytest.importorskip("torch")
+    from lvadcore.train import TrainConfig
+
+    digest = _two_step_digest
+    fixed = digest(noise_sd=0.38)
+    assert digest(noise_sd=0.38, noise_uniform=False) == fixed
+    uniform = digest(noise_sd=0.38, noise_uniform=True)
+    assert uniform == digest(noise_sd=0.38, noise_uniform=True) and uniform not in (fixed, digest())
+    assert TrainConfig().noise_uniform is False
+    for bad in ({"noise_uniform": True}, {"noise_uniform": 1, "noise_sd": 0.3}):
+        with pytest.raises(InvalidValueError) as e:
+            TrainConfig(**bad)  # type: ignore[arg-type]
+        assert e.value.field == "noise_uniform"
 
 
 @pytest.mark.parametrize("sd", [-0.1, float("nan"), float("inf"), 11.0])

@@ -60,6 +60,11 @@ class TrainConfig:
     # Augmentation: white Gaussian noise of this SD (L/min) added to every training batch, drawn from
     # its own generator seeded with `seed`, so the batch order is the same with and without it. 0: off.
     noise_sd: float = 0.0
+    # With `noise_uniform`, each window of every batch gets its own noise SD, drawn from U(0, noise_sd)
+    # (from the same generator, before the noise), so one network sees every level from clean flow
+    # up to noise_sd instead of one level: the spread a flow estimate's quality has in use. Needs
+    # noise_sd > 0. False: every window at noise_sd.
+    noise_uniform: bool = False
     # Augmentation against flow-sensor offset and gain errors: every training window is read as
     # `gain * q + offset`, with `offset ~ N(0, offset_sd)` L/min and `gain ~ N(1, gain_sd)` drawn per
     # window of every batch from a third generator (seeded with `seed + 1`), so the batches and the
@@ -142,6 +147,14 @@ class TrainConfig:
                     value=repr(v),
                     allowed=f"0 <= SD <= {hi:g}{unit}",
                 )
+        if not isinstance(self.noise_uniform, bool) or (self.noise_uniform and self.noise_sd == 0):
+            raise InvalidValueError(
+                f"invalid value for 'noise_uniform': {self.noise_uniform!r} with noise_sd "
+                f"{self.noise_sd!r} (allowed: True only with noise_sd > 0, else False)",
+                field="noise_uniform",
+                value=repr(self.noise_uniform),
+                allowed="True with noise_sd > 0, or False",
+            )
         if not (math.isfinite(self.ema) and 0.0 <= self.ema < 1.0):
             raise InvalidValueError(
                 f"invalid value for 'ema': {self.ema!r} (allowed: 0 <= decay < 1; 0 = off)",
@@ -300,7 +313,10 @@ def fit(
         opt.zero_grad(set_to_none=True)
         xb = xs[idx]
         if cfg.noise_sd > 0:
-            xb = xb + cfg.noise_sd * torch.randn(xb.shape, generator=noise_gen)
+            sd: float | torch.Tensor = cfg.noise_sd
+            if cfg.noise_uniform:
+                sd = cfg.noise_sd * torch.rand((len(idx), 1), generator=noise_gen)
+            xb = xb + sd * torch.randn(xb.shape, generator=noise_gen)
         if cfg.offset_sd > 0 or cfg.gain_sd > 0:
             ab = torch.randn((2, len(idx), 1), generator=sensor_gen)
             xb = (1.0 + cfg.gain_sd * ab[1]) * xb + cfg.offset_sd * ab[0]
@@ -945,9 +961,9 @@ def fold_model_paths(resume_dir: str | Path, folds: int) -> list[Path]:
 
 
 #: TrainConfig fields added after resumable CV runs were first written; left out of the key at 0/False.
-_LATER = ("dedupe", "ema", "offset_sd", "gain_sd")
+_LATER = ("dedupe", "ema", "offset_sd", "gain_sd", "noise_uniform")
 #: The same for the final fits' keys (`_final_key`), first written later.
-_SEED_LATER = ("offset_sd", "gain_sd")
+_SEED_LATER = ("offset_sd", "gain_sd", "noise_uniform")
 
 
 def _train_settings(cfg: TrainConfig, later: tuple[str, ...]) -> dict[str, Any]:

@@ -87,6 +87,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="add white noise of this SD (L/min) to every training batch (0: off)",
     )
     parser.add_argument(
+        "--augment-noise-uniform",
+        action="store_true",
+        help="draw each training window's noise SD from U(0, --augment-noise) instead of using "
+        "--augment-noise for all, so the network sees clean to noisy flow",
+    )
+    parser.add_argument(
         "--augment-offset",
         type=float,
         default=0.0,
@@ -296,6 +302,7 @@ def run(args: argparse.Namespace) -> int:
         threads=args.threads,
         lr_schedule=args.lr_schedule,
         noise_sd=args.augment_noise,
+        noise_uniform=args.augment_noise_uniform,
         offset_sd=args.augment_offset,
         gain_sd=args.augment_gain,
         precision=args.precision,
