@@ -8,7 +8,11 @@ VENV := .venv
 PY := $(VENV)/bin/python
 PYTHON_VERSION := 3.11
 # Everything from PyPI: the package's dependencies and every extra of pyproject.toml (dev tools,
-# plotting, and the `train` extra with torch, which the training tests need).
+# plotting, and the `train` extra with torch, which the training tests need). Then compileall writes
+# the .pyc files of everything installed: uv leaves them out by default and this machine kind sets
+# PYTHONDONTWRITEBYTECODE=1, so without them every process compiles torch's sources again (about
+# 20 s per process that imports torch; README, "Install"). It skips files whose .pyc is current, and
+# its exit status is ignored: a few files in torch's own test helpers are Python 3.12 syntax.
 VENV_STAMP := $(VENV)/.lvadcore-venv.stamp
 BUILD_STAMP := $(VENV)/.lvadcore-build.stamp
 RUST_INPUTS := Cargo.toml Cargo.lock rust/Cargo.toml $(shell find rust -name '*.rs' 2>/dev/null)
@@ -31,6 +35,8 @@ $(VENV_STAMP): pyproject.toml Makefile
 	  test -x $(PY) || $$uv venv $(VENV) --python $(PYTHON_VERSION); \
 	  echo "$$uv pip install --python $(PY) -r pyproject.toml --all-extras"; \
 	  $$uv pip install --python $(PY) -r pyproject.toml --all-extras
+	$(PY) -m compileall -q -j 0 "$$($(PY) -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')" \
+	  > /dev/null || true
 	@touch $@
 
 build: $(BUILD_STAMP) ## build the release extension into the venv when rust/ or Cargo files changed
