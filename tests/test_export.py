@@ -100,6 +100,29 @@ def test_file_layout(exported: tuple[PreloadCnn, Path]) -> None:
     assert path.stat().st_size < 200_000  # kilobytes
 
 
+def test_lowpass_front_end_exports_and_runs_in_rust(tmp_path: Path) -> None:
+    """A network with the fixed low-pass front-end (`CnnConfig(lowpass=9)`) exports as one more
+    convolution: numpy and Rust reproduce torch within 1e-4 mmHg on 1000 windows."""
+    from lvadcore.export import load_rust
+    from lvadcore.model import CnnConfig
+
+    torch.manual_seed(2)
+    m = PreloadCnn(CnnConfig(lowpass=9))
+    m.set_normalisation(3.1, 1.7, 12.0, 5.5)
+    m.eval()
+    path = tmp_path / "lowpass.safetensors"
+    save(m, path)
+    x = _windows(1000, seed=8)
+    with torch.no_grad():
+        ref = m(torch.from_numpy(x)).double().numpy()
+    arch = NumpyCnn.load(path).architecture
+    front = {"type": "conv1d", "in": 1, "out": 1, "kernel": 9, "stride": 1, "pad_left": 4, "pad_right": 4}
+    assert arch[0] == front
+    assert arch[1]["type"] == "conv1d" and arch[1]["kernel"] == 30  # the paper's first layer follows
+    assert float(np.max(np.abs(numpy_forward(path, x) - ref))) <= 1e-4
+    assert float(np.max(np.abs(load_rust(path).predict(x) - ref))) <= 1e-4
+
+
 def test_checks_on_load(exported: tuple[PreloadCnn, Path], tmp_path: Path) -> None:
     _, path = exported
     from safetensors.numpy import save_file

@@ -88,3 +88,43 @@ def test_config_round_trip_and_checks() -> None:
     with pytest.raises(InvalidValueError):
         CnnConfig(input_length=10)
     assert np.isfinite(CnnConfig().flat_features())
+
+
+def test_lowpass_front_end() -> None:
+    """`lowpass = K`: a fixed K-sample moving average before the first convolution. Off (0), the
+    network and its config dict are the paper's as before; on, its weights are 1 / K, training leaves
+    them so, and the channels-last forward of training computes the same function."""
+    from lvadcore.train import TrainConfig, fit, state_digest
+
+    torch.manual_seed(3)
+    plain = PreloadCnn()
+    torch.manual_seed(3)
+    assert state_digest(PreloadCnn(CnnConfig(lowpass=0))) == state_digest(plain)
+    assert "lowpass" not in CnnConfig().to_dict()  # the resume keys of earlier runs still match
+    cfg = CnnConfig(lowpass=9)
+    assert CnnConfig.from_dict(cfg.to_dict()) == cfg and cfg.lengths() == CnnConfig().lengths()
+    m = PreloadCnn(cfg)
+    front = m.layers[0]
+    assert isinstance(front, torch.nn.Conv1d) and front.kernel_size == (9,) and front.bias is None
+    assert not front.weight.requires_grad and torch.all(front.weight == 1.0 / 9)
+    rng = np.random.default_rng(0)
+    x = rng.normal(4.0, 1.0, (64, 600)).astype(np.float32)
+    # The front-end alone: a centred 9-sample mean of the normalised window (zeros beyond its ends).
+    z = (torch.from_numpy(x)[:, None, :] - m.input_mean) / m.input_std
+    with torch.no_grad():
+        got = front(z)[:, 0].numpy()
+    zp = np.pad(z[:, 0].numpy(), ((0, 0), (4, 4)))
+    want = np.stack([zp[:, i : i + 9].mean(axis=1) for i in range(600)], axis=1)
+    np.testing.assert_allclose(got, want, atol=1e-5)
+    y = (2.0 * x[:, ::60].mean(axis=1)).astype(np.float32)
+    trained = fit(x, y, cfg, TrainConfig(iterations=3, batch_size=16, seed=0, threads=1)).model.eval()
+    assert torch.all(trained.layers[0].weight == 1.0 / 9)
+    with torch.no_grad():
+        xb = torch.from_numpy(x[:20])
+        np.testing.assert_allclose(
+            trained.forward_channels_last(xb).numpy(), trained.forward_normalised(xb).numpy(), atol=1e-5
+        )
+    for bad in (1, 2, 8, -3, True, 301):
+        with pytest.raises(InvalidValueError) as e:
+            CnnConfig(lowpass=bad)
+        assert e.value.field == "lowpass"

@@ -331,6 +331,8 @@ def test_train_command_refuses_bad_settings_before_writing(tmp_path: Path) -> No
         ["--iterations", "0"],
         ["--precision", "fp16"],
         ["--augment-noise", "-1"],
+        ["--augment-noise-uniform"],  # without a noise SD
+        ["--lowpass", "4"],
         ["--cv", "none", "--ensemble"],
         ["--ema", "0.99"],
         ["--ema", "1.5", "--bn-recalibrate", "5"],

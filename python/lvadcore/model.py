@@ -81,8 +81,30 @@ class CnnConfig:
     slope: float = 0.01
     dropout: float = 0.2
     batch_norm: bool = True
+    # A fixed low-pass front-end (not in the paper): a centred moving average of this many samples
+    # (odd; 'same' zero padding) on the normalised flow before the first convolution, trained with
+    # and exported as an ordinary 1 -> 1 convolution whose weights stay 1 / lowpass. White flow
+    # noise above its first null (fs / lowpass: 22 Hz for 9 samples at 200 Hz) is removed before
+    # the network reads the waveform. 0: off (the paper's network, bit for bit).
+    lowpass: int = 0
 
     def __post_init__(self) -> None:
+        lp = self.lowpass
+        if not (isinstance(lp, int) and not isinstance(lp, bool) and (lp == 0 or (lp >= 3 and lp % 2 == 1))):
+            raise InvalidValueError(
+                f"invalid value for 'lowpass': {lp!r} (allowed: 0 (off) or an odd integer >= 3 samples)",
+                field="lowpass",
+                value=repr(lp),
+                allowed="0 or odd >= 3",
+            )
+        if lp > self.input_length // 2:
+            raise InvalidValueError(
+                f"invalid value for 'lowpass': {lp} (allowed: at most input_length / 2 = "
+                f"{self.input_length // 2} samples)",
+                field="lowpass",
+                value=str(lp),
+                allowed=f"<= {self.input_length // 2}",
+            )
         if not self.convs:
             raise InvalidValueError(
                 "invalid value for 'convs': () (allowed: at least one convolution)",
@@ -130,7 +152,10 @@ class CnnConfig:
         return self.lengths()[-1] * self.convs[-1].filters
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        d = dataclasses.asdict(self)
+        if not d["lowpass"]:  # off: the dict (and the resume keys made of it) of earlier versions
+            del d["lowpass"]
+        return d
 
     @staticmethod
     def from_dict(d: dict[str, Any]) -> CnnConfig:
@@ -159,6 +184,10 @@ class PreloadCnn(nn.Module):
         ):
             self.register_buffer(name, torch.tensor(value, dtype=torch.float32))
         layers: list[nn.Module] = []
+        if cfg.lowpass:
+            front = nn.Conv1d(1, 1, cfg.lowpass, padding=(cfg.lowpass - 1) // 2, bias=False)
+            front.weight.requires_grad_(False)
+            layers.append(front)
         c_in = 1
         for c in cfg.convs:
             layers.append(
@@ -186,7 +215,10 @@ class PreloadCnn(nn.Module):
     def reset_parameters(self) -> None:
         """He initialisation (fan-in, leaky-ReLU gain) of every conv/linear weight; zero biases."""
         for m in self.layers:
-            if isinstance(m, nn.Conv1d | nn.Linear):
+            if isinstance(m, nn.Conv1d) and not m.weight.requires_grad:  # the fixed low-pass front-end
+                with torch.no_grad():
+                    m.weight.fill_(1.0 / m.kernel_size[0])
+            elif isinstance(m, nn.Conv1d | nn.Linear):
                 nn.init.kaiming_normal_(
                     m.weight, a=self.config.slope, mode="fan_in", nonlinearity="leaky_relu"
                 )

@@ -93,6 +93,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--augment-noise for all, so the network sees clean to noisy flow",
     )
     parser.add_argument(
+        "--lowpass",
+        type=int,
+        default=0,
+        metavar="K",
+        help="a fixed K-sample moving average (odd) on the flow before the first convolution, part "
+        "of the model file (0: off, the paper's network)",
+    )
+    parser.add_argument(
         "--augment-offset",
         type=float,
         default=0.0,
@@ -233,6 +241,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         from lvadcore import export
         from lvadcore.metrics import agreement, table
+        from lvadcore.model import CnnConfig
         from lvadcore.train import (
             TrainConfig,
             check_teacher_weight,
@@ -310,6 +319,7 @@ def run(args: argparse.Namespace) -> int:
         dedupe=args.dedupe,
         ema=args.ema,
     )
+    net = CnnConfig(lowpass=args.lowpass) if args.lowpass else None  # checked before writing
     settings = WindowSettings(t_pump_on=args.t_pump_on)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -342,6 +352,7 @@ def run(args: argparse.Namespace) -> int:
         "patients": n_pat,
         "runs": n_run,
         "train": dataclasses.asdict(cfg),
+        **({"network": net.to_dict()} if net is not None else {}),
         "window_settings": dataclasses.asdict(settings),
     }
     targets = windows.y
@@ -392,6 +403,7 @@ def run(args: argparse.Namespace) -> int:
             windows,
             args.cv,
             args.folds,
+            net,
             config=dataclasses.replace(cfg, threads=per_worker),
             workers=workers,
             progress=not args.no_progress,
@@ -442,6 +454,7 @@ def run(args: argparse.Namespace) -> int:
             targets,
             final_seeds,
             out / "seeds",
+            net,
             config=dataclasses.replace(cfg, threads=seed_threads),
             workers=seed_workers,
             resume=args.resume,
@@ -465,7 +478,7 @@ def run(args: argparse.Namespace) -> int:
         )
     elif not args.no_final:
         cfg = dataclasses.replace(cfg, seed=final_seeds[0])
-        res_final = fit(windows.x, targets, config=cfg, progress=not args.no_progress, desc="final model")
+        res_final = fit(windows.x, targets, net, cfg, progress=not args.no_progress, desc="final model")
         fit_metrics = agreement(predict(res_final.model, windows.x, engine="rust"), windows.y)
         info["final_fit"] = fit_metrics
         info["final_seconds"] = res_final.seconds
