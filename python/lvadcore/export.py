@@ -206,24 +206,26 @@ def training_cohorts(metadata: Mapping[str, str]) -> tuple[list[str], list[int]]
 
 
 def save_ensemble(
-    members: Sequence[str | Path], path: str | Path, *, train_info: dict[str, Any] | None = None
+    members: Sequence[str | Path | NumpyCnn | NumpyEnsemble],
+    path: str | Path,
+    *,
+    train_info: dict[str, Any] | None = None,
 ) -> str:
     """Write the ensemble of the CNN files `members` to `path` (format "lvadcore-cnn-ensemble-1": its
     estimate is the mean of the members'); returns its checksum.
 
-    A member file is one network, or an ensemble whose networks all join (so the shipped ensemble
-    and one more network make a three-network file). Each network is checked as `NumpyCnn.load`
-    checks a file; all must share the input length and sampling rate, and none may appear twice (the
-    same checksum: it would count double in the mean). Network m's tensors and metadata are stored
-    under `members.{m}.`, unchanged, so each keeps its own normalisation, checksum and train_info.
-    Needs numpy only."""
+    A member is a file path or a file already loaded by `load_numpy`. A member file is one network,
+    or an ensemble whose networks all join (so the shipped ensemble and one more network make a
+    three-network file). Each network is checked as `NumpyCnn.load` checks a file; all must share the
+    input length and sampling rate, and none may appear twice (the same checksum: it would count
+    double in the mean). Network m's tensors and metadata are stored under `members.{m}.`,
+    unchanged, so each keeps its own normalisation, checksum and train_info. Needs numpy only."""
     from lvadcore import __version__
 
     nets: list[NumpyCnn] = []
     source: list[int] = []  # the index in `members` of the file each network came from
     for i, m in enumerate(members):
-        loaded = load_numpy(m)
-        found = loaded.members if isinstance(loaded, NumpyEnsemble) else [loaded]
+        found = (m if isinstance(m, NumpyCnn | NumpyEnsemble) else load_numpy(m)).networks
         nets += found
         source += [i] * len(found)
     if not 1 <= len(nets) <= MAX_MEMBERS:
@@ -421,6 +423,11 @@ class NumpyCnn:
         info: dict[str, Any] = json.loads(self.metadata.get("train_info", "{}"))
         return info
 
+    @property
+    def networks(self) -> list[NumpyCnn]:
+        """This one network, as a list (the same view as `NumpyEnsemble.networks`)."""
+        return [self]
+
     def predict(self, windows: NDArray[np.floating[Any]], batch: int = 2048) -> NDArray[np.float64]:
         """Preload (mmHg) of each window: `windows` is (n, input_length) pump flow, L/min."""
         try:
@@ -598,6 +605,11 @@ class NumpyEnsemble:
     def train_info(self) -> dict[str, Any]:
         info: dict[str, Any] = json.loads(self.metadata.get("train_info", "{}"))
         return info
+
+    @property
+    def networks(self) -> list[NumpyCnn]:
+        """The member networks (what `save_ensemble` takes from an ensemble file)."""
+        return list(self.members)
 
     def predict(self, windows: NDArray[np.floating[Any]], batch: int = 2048) -> NDArray[np.float64]:
         """Preload (mmHg) of each window: the mean of the members' estimates."""

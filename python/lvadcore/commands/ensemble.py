@@ -5,9 +5,12 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from lvadcore.errors import InvalidValueError
+
+if TYPE_CHECKING:
+    from lvadcore.export import NumpyCnn, NumpyEnsemble
 
 NAME = "ensemble"
 HELP = (
@@ -48,8 +51,9 @@ def run(args: argparse.Namespace) -> int:
             value=str(out),
             allowed="a path that does not exist, or --force",
         )
-    info = provenance(members)
-    digest = export.save_ensemble(members, out, train_info=info)
+    loaded = [export.load_numpy(m) for m in members]  # each file read and checked once
+    info = provenance(members, loaded)
+    digest = export.save_ensemble(loaded, out, train_info=info)
     n = sum(len(f["networks"]) for f in info["ensemble_of"])
     if args.json:
         print(json.dumps({"out": str(out), "checksum": digest, "networks": n, "train_info": info}))
@@ -63,26 +67,25 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def provenance(members: list[Path]) -> dict[str, Any]:
-    """The new file's train_info: each input file with its checksum and networks, and the union of
-    the training cohorts that any of them records (`export.training_cohorts`), so that `lvadcore
-    evaluate` refuses them as test cohorts even where the member files are gone."""
+def provenance(members: list[Path], loaded: list[NumpyCnn | NumpyEnsemble]) -> dict[str, Any]:
+    """The new file's train_info: each input file (`members`, as `loaded`) with its checksum and
+    networks, and the union of the training cohorts that any of them records
+    (`export.training_cohorts`), so that `lvadcore evaluate` refuses them as test cohorts even where
+    the member files are gone."""
     from lvadcore import export
 
     files: list[dict[str, Any]] = []
     dirs: list[str] = []
     seeds: list[int] = []
-    for m in members:
-        loaded = export.load_numpy(m)
-        nets = loaded.members if isinstance(loaded, export.NumpyEnsemble) else [loaded]
+    for m, model in zip(members, loaded, strict=True):
         files.append(
             {
                 "file": str(m.resolve()),
-                "checksum": loaded.metadata["checksum"],
-                "networks": [net.metadata["checksum"] for net in nets],
+                "checksum": model.metadata["checksum"],
+                "networks": [net.metadata["checksum"] for net in model.networks],
             }
         )
-        d, s = export.training_cohorts(loaded.metadata)
+        d, s = export.training_cohorts(model.metadata)
         dirs += [x for x in d if x not in dirs]
         seeds += [x for x in s if x not in seeds]
     info: dict[str, Any] = {"ensemble_of": files}
