@@ -258,8 +258,9 @@ def TestOneInput(data: bytes) -> None:  # the name atheris looks for
         b = rust_model.predict(WINDOW)
         if not (np.isfinite(b).all() and np.abs(a).max() < 1e6):
             # Finite weights near the float32 limit overflow Rust's float32 forward (numpy runs in
-            # float64): an accepted file with an unusable estimate, counted, not a crash.
-            STATS["accepted file, non-finite or huge estimate"] += 1
+            # float64): an accepted file with an unusable estimate, counted, not a crash. (No ", " in
+            # a key: the report joins the counts with it, and tests/test_fuzz.py splits on it.)
+            STATS["accepted file with a non-finite or huge estimate"] += 1
         elif not np.allclose(a, b, rtol=1e-4, atol=1e-3 * (1.0 + float(np.abs(a).max()))):
             raise AssertionError(f"numpy {a} and Rust {b} disagree on the same file")
 
