@@ -73,11 +73,9 @@ def parse_setting(setting: str, precision: str, iterations: int) -> tuple[Any, A
         raise ValueError(
             f"setting {setting!r}: unknown override {unknown[0]!r} (allowed: {', '.join(OVERRIDES)})"
         )
-    net = CnnConfig()
-    width = float(opts.get("width", 1.0))
-    convs = tuple(dataclasses.replace(c, filters=max(1, round(c.filters * width))) for c in net.convs)
+    net = CnnConfig().widened(float(opts.get("width", 1.0)))
     fc = tuple(int(v) for v in opts["fc"].split("-")) if "fc" in opts else net.fc
-    net = dataclasses.replace(net, convs=convs, fc=fc, dropout=float(opts.get("dropout", net.dropout)))
+    net = dataclasses.replace(net, fc=fc, dropout=float(opts.get("dropout", net.dropout)))
     ema = float(opts.get("ema", 0.0))
     cfg = TrainConfig(
         threads=1,

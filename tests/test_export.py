@@ -123,6 +123,27 @@ def test_lowpass_front_end_exports_and_runs_in_rust(tmp_path: Path) -> None:
     assert float(np.max(np.abs(load_rust(path).predict(x) - ref))) <= 1e-4
 
 
+def test_widened_network_exports_and_runs_in_rust(tmp_path: Path) -> None:
+    """A network twice as wide (`CnnConfig().widened(2)`) exports with its own shapes: numpy and Rust
+    reproduce torch within 1e-4 mmHg on 1000 windows."""
+    from lvadcore.export import load_rust
+    from lvadcore.model import CnnConfig
+
+    torch.manual_seed(4)
+    m = PreloadCnn(CnnConfig().widened(2))
+    m.set_normalisation(3.1, 1.7, 12.0, 5.5)
+    m.eval()
+    path = tmp_path / "wide.safetensors"
+    save(m, path)
+    x = _windows(1000, seed=9)
+    with torch.no_grad():
+        ref = m(torch.from_numpy(x)).double().numpy()
+    arch = NumpyCnn.load(path).architecture
+    assert [a["out"] for a in arch if a["type"] == "conv1d"] == [6, 6, 10, 20, 20, 20, 20, 20]
+    assert float(np.max(np.abs(numpy_forward(path, x) - ref))) <= 1e-4
+    assert float(np.max(np.abs(load_rust(path).predict(x) - ref))) <= 1e-4
+
+
 def test_checks_on_load(exported: tuple[PreloadCnn, Path], tmp_path: Path) -> None:
     _, path = exported
     from safetensors.numpy import save_file

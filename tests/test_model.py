@@ -128,3 +128,25 @@ def test_lowpass_front_end() -> None:
         with pytest.raises(InvalidValueError) as e:
             CnnConfig(lowpass=bad)
         assert e.value.field == "lowpass"
+
+
+def test_widened_network() -> None:
+    """`widened(F)`: every convolution's filters times F (rounded, at least 1), the rest unchanged;
+    F = 1 is the paper's config itself; the width round-trips through the config dict."""
+    paper = CnnConfig()
+    assert paper.widened(1) is paper and paper.widened(1.0) == paper
+    wide = paper.widened(2)
+    assert [c.filters for c in wide.convs] == [6, 6, 10, 20, 20, 20, 20, 20]
+    assert [c.kernel for c in wide.convs] == [c.kernel for c in paper.convs] and wide.fc == paper.fc
+    assert wide.lengths() == paper.lengths() and wide.flat_features() == 2 * paper.flat_features()
+    assert [c.filters for c in paper.widened(0.25).convs] == [1, 1, 1, 2, 2, 2, 2, 2]
+    assert CnnConfig.from_dict(wide.to_dict()) == wide
+    assert CnnConfig(lowpass=5).widened(1.5).lowpass == 5
+    m = PreloadCnn(wide)
+    assert m.layers[0].weight.shape == (6, 1, 30)
+    with torch.no_grad():
+        assert m.eval()(torch.zeros(3, 600)).shape == (3,)
+    for bad in (0, 0.2, 17, float("nan"), float("inf"), True, "2"):
+        with pytest.raises(InvalidValueError) as e:
+            paper.widened(bad)  # type: ignore[arg-type]
+        assert e.value.field == "width"

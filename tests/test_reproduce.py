@@ -209,6 +209,7 @@ def test_print_config_round_trips(tmp_path: Path, capsys: pytest.CaptureFixture[
         ("[cv]\nmode = 'loo'\n", InvalidValueError, "cv.mode"),
         ("[training]\nlr = 0.0\n", InvalidValueError, "training.lr"),
         ("[network]\nbatch_norm = 1\n", InvalidValueError, "network.batch_norm"),
+        ("[network]\nwidth = 0\n", InvalidValueError, "network.width"),
         ("[protocol]\nt_end = 60.0\n", InvalidValueError, "protocol.t_end"),
         ("[controller.settings]\neta = 5.0\n", InvalidValueError, "controller.settings.eta"),
         ("[controller.settings]\ngain = 5.0\n", UnknownNameError, "controller.settings"),
@@ -459,3 +460,15 @@ def test_cohort_size_study_runs_on_a_finished_study(
     )
     with pytest.raises(ValueError, match="protocol"):
         mod._check_extra(out, other / "data")
+
+
+def test_network_width_scales_the_convolutions(tmp_path: Path) -> None:
+    """`[network] width` multiplies Fig. 3's filter counts; the default 1 is the paper's network."""
+    from lvadcore.model import CnnConfig
+
+    assert reproduce.network(defaults()) == CnnConfig()
+    path = tmp_path / "wide.toml"
+    path.write_text("[network]\nwidth = 2\n")
+    wide = reproduce.network(load(path))
+    assert [c.filters for c in wide.convs] == [2 * c.filters for c in CnnConfig().convs]
+    assert wide.fc == CnnConfig().fc

@@ -333,6 +333,8 @@ def test_train_command_refuses_bad_settings_before_writing(tmp_path: Path) -> No
         ["--augment-noise", "-1"],
         ["--augment-noise-uniform"],  # without a noise SD
         ["--lowpass", "4"],
+        ["--width", "0"],
+        ["--width", "nan"],
         ["--cv", "none", "--ensemble"],
         ["--ema", "0.99"],
         ["--ema", "1.5", "--bn-recalibrate", "5"],

@@ -157,6 +157,24 @@ class CnnConfig:
             del d["lowpass"]
         return d
 
+    def widened(self, factor: float) -> CnnConfig:
+        """The same stack with every convolution's filter count times `factor`, rounded (at least 1).
+
+        1 is the paper's network (this config unchanged); the fully connected widths stay.
+        """
+        if isinstance(factor, bool) or not isinstance(factor, (int, float)) or not 0.25 <= factor <= 16:
+            raise InvalidValueError(
+                f"invalid value for 'width': {factor!r} (allowed: 0.25 <= width <= 16, 1 the paper's "
+                "filter counts)",
+                field="width",
+                value=repr(factor),
+                allowed="0.25..16",
+            )
+        if factor == 1:
+            return self
+        convs = tuple(dataclasses.replace(c, filters=max(1, round(c.filters * factor))) for c in self.convs)
+        return dataclasses.replace(self, convs=convs)
+
     @staticmethod
     def from_dict(d: dict[str, Any]) -> CnnConfig:
         d = dict(d)

@@ -123,7 +123,7 @@ def network(cfg: Config) -> CnnConfig:
         slope=n["slope"],
         dropout=n["dropout"],
         batch_norm=n["batch_norm"],
-    )
+    ).widened(n["width"])
 
 
 def threads(cfg: Config) -> int:

@@ -8,7 +8,8 @@ Sections and keys (the defaults are `--quick`'s; `--full` uses the paper's sizes
     [scenarios]     exercise_hr, exercise_volume, postural, tau (the readings of `lvadcore.scenarios`)
     [protocol]      t_pump_on, t_control, t_scenario, t_end (s), co_range, map_range, target, grid_step
     [windows]       length (samples of pump flow at 200 Hz fed to the CNN)
-    [network]       fc, slope, dropout, batch_norm (`lvadcore.model.CnnConfig`; the convolutions are Fig. 3's)
+    [network]       fc, slope, dropout, batch_norm, width (`lvadcore.model.CnnConfig`; the convolutions are
+                    Fig. 3's, their filter counts times width)
     [training]      iterations, batch_size, lr, lr_schedule, seed, bn_recalibrate, precision, ema, dedupe
     [cv]            mode ("random": the paper's split of runs; "patient": split of patients), folds
     [model]         estimator ("folds": the mean of the CV fold models, no more training; "final": one
@@ -212,6 +213,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "slope": Key(real(0.0, 1.0), "LeakyReLU slope"),
         "dropout": Key(real(0.0, 1.0, hi_open=True), "dropout probability after the first FC layer"),
         "batch_norm": Key(boolean, "batch normalisation after each convolution"),
+        "width": Key(real(0.25, 16.0), "every convolution's filter count times this (1: Fig. 3's)"),
     },
     "training": {
         "iterations": Key(integer(1), "Adam iterations per fit"),
@@ -295,7 +297,7 @@ FULL: dict[str, dict[str, Any]] = {
         "target_band": "off",
     },
     "windows": {"length": 600},
-    "network": {"fc": [100, 20], "slope": 0.01, "dropout": 0.2, "batch_norm": True},
+    "network": {"fc": [100, 20], "slope": 0.01, "dropout": 0.2, "batch_norm": True, "width": 1.0},
     "training": {
         "iterations": 1000,
         "batch_size": 1102,

@@ -101,6 +101,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "of the model file (0: off, the paper's network)",
     )
     parser.add_argument(
+        "--width",
+        type=float,
+        default=1.0,
+        metavar="F",
+        help="every convolution's filter count times F, rounded (1: the paper's 3-10 filters; "
+        "cost per window grows about as F squared)",
+    )
+    parser.add_argument(
         "--augment-offset",
         type=float,
         default=0.0,
@@ -319,7 +327,8 @@ def run(args: argparse.Namespace) -> int:
         dedupe=args.dedupe,
         ema=args.ema,
     )
-    net = CnnConfig(lowpass=args.lowpass) if args.lowpass else None  # checked before writing
+    # Checked before writing; None keeps the paper's network (and the resume keys of earlier runs).
+    net = CnnConfig(lowpass=args.lowpass).widened(args.width) if args.lowpass or args.width != 1 else None
     settings = WindowSettings(t_pump_on=args.t_pump_on)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
