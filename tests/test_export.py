@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -100,48 +101,44 @@ def test_file_layout(exported: tuple[PreloadCnn, Path]) -> None:
     assert path.stat().st_size < 200_000  # kilobytes
 
 
-def test_lowpass_front_end_exports_and_runs_in_rust(tmp_path: Path) -> None:
-    """A network with the fixed low-pass front-end (`CnnConfig(lowpass=9)`) exports as one more
-    convolution: numpy and Rust reproduce torch within 1e-4 mmHg on 1000 windows."""
+def _parity_of_variant(tmp_path: Path, config: Any, seed: int) -> list[dict[str, Any]]:
+    """Export a random network of `config`; numpy and Rust must reproduce torch within 1e-4 mmHg on
+    1000 windows. Returns the exported architecture."""
     from lvadcore.export import load_rust
-    from lvadcore.model import CnnConfig
 
-    torch.manual_seed(2)
-    m = PreloadCnn(CnnConfig(lowpass=9))
+    torch.manual_seed(seed)
+    m = PreloadCnn(config)
     m.set_normalisation(3.1, 1.7, 12.0, 5.5)
     m.eval()
-    path = tmp_path / "lowpass.safetensors"
+    path = tmp_path / f"variant{seed}.safetensors"
     save(m, path)
-    x = _windows(1000, seed=8)
+    x = _windows(1000, seed=seed + 6)
     with torch.no_grad():
         ref = m(torch.from_numpy(x)).double().numpy()
-    arch = NumpyCnn.load(path).architecture
+    assert float(np.max(np.abs(numpy_forward(path, x) - ref))) <= 1e-4
+    assert float(np.max(np.abs(load_rust(path).predict(x) - ref))) <= 1e-4
+    arch: list[dict[str, Any]] = NumpyCnn.load(path).architecture
+    return arch
+
+
+def test_lowpass_front_end_exports_and_runs_in_rust(tmp_path: Path) -> None:
+    """A network with the fixed low-pass front-end (`CnnConfig(lowpass=9)`) exports as one more
+    convolution, and runs in numpy and Rust as in torch."""
+    from lvadcore.model import CnnConfig
+
+    arch = _parity_of_variant(tmp_path, CnnConfig(lowpass=9), seed=2)
     front = {"type": "conv1d", "in": 1, "out": 1, "kernel": 9, "stride": 1, "pad_left": 4, "pad_right": 4}
     assert arch[0] == front
     assert arch[1]["type"] == "conv1d" and arch[1]["kernel"] == 30  # the paper's first layer follows
-    assert float(np.max(np.abs(numpy_forward(path, x) - ref))) <= 1e-4
-    assert float(np.max(np.abs(load_rust(path).predict(x) - ref))) <= 1e-4
 
 
 def test_widened_network_exports_and_runs_in_rust(tmp_path: Path) -> None:
-    """A network twice as wide (`CnnConfig().widened(2)`) exports with its own shapes: numpy and Rust
-    reproduce torch within 1e-4 mmHg on 1000 windows."""
-    from lvadcore.export import load_rust
+    """A network twice as wide (`CnnConfig().widened(2)`) exports with its own shapes, and runs in
+    numpy and Rust as in torch."""
     from lvadcore.model import CnnConfig
 
-    torch.manual_seed(4)
-    m = PreloadCnn(CnnConfig().widened(2))
-    m.set_normalisation(3.1, 1.7, 12.0, 5.5)
-    m.eval()
-    path = tmp_path / "wide.safetensors"
-    save(m, path)
-    x = _windows(1000, seed=9)
-    with torch.no_grad():
-        ref = m(torch.from_numpy(x)).double().numpy()
-    arch = NumpyCnn.load(path).architecture
+    arch = _parity_of_variant(tmp_path, CnnConfig().widened(2), seed=4)
     assert [a["out"] for a in arch if a["type"] == "conv1d"] == [6, 6, 10, 20, 20, 20, 20, 20]
-    assert float(np.max(np.abs(numpy_forward(path, x) - ref))) <= 1e-4
-    assert float(np.max(np.abs(load_rust(path).predict(x) - ref))) <= 1e-4
 
 
 def test_checks_on_load(exported: tuple[PreloadCnn, Path], tmp_path: Path) -> None:
