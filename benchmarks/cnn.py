@@ -3,7 +3,9 @@ default model (or --model FILE) on real pump-flow windows, median of >= 5 repeat
 An ensemble file runs each of its networks on every window: the figures are per estimate (all
 members) and per network (that divided by the member count). `--kernels` picks the instruction set
 (`auto`: the fastest this CPU has); `--compare` times every set this CPU runs, repeats alternated
-side by side, so their ratio holds on a noisy machine. Prints figures only.
+side by side, so their ratio holds on a noisy machine. It also prints the file's multiply-adds per
+estimate and the rate the kernels reached (GMAC/s): set beside the CPU's peak (one core's FMA units x
+vector width x clock) that says how much a faster kernel could still gain. Prints figures only.
 
     python benchmarks/cnn.py [--model FILE] [--kernels auto|avx512|avx2|portable] [--compare]
                              [--repeats 7] [--windows 2000] [--json FILE|-]
@@ -39,6 +41,8 @@ def _figures(per: list[float], model: Any, windows: int, repeats: int) -> dict[s
         "input_length": model.input_length,
         "members": model.members,
         "median_us_per_network": statistics.median(per) / model.members,
+        "multiply_adds": model.multiply_adds,
+        "gmac_per_s": model.multiply_adds / statistics.median(per) / 1e3,
     }
 
 
@@ -86,11 +90,12 @@ def main() -> None:
         f"{row['max_us']:.1f}), {row['median_us_per_network']:.1f} us per network, over {len(windows)} "
         f"windows x {args.repeats}; load {row['load']:.1f}"
     )
+    print(f"  {row['multiply_adds']:,} multiply-adds per estimate: {row['gmac_per_s']:.1f} GMAC/s")
     for f in figs[1:]:
         print(
             f"  side by side, {f['kernels']} kernels: median {f['median_us']:.1f} us per window (min "
             f"{f['min_us']:.1f}), {f['median_us_per_network']:.1f} us per network: "
-            f"{f['median_us'] / row['median_us']:.2f} x the time of {model.kernels}"
+            f"{f['median_us'] / row['median_us']:.2f} x the time of {model.kernels}, {f['gmac_per_s']:.1f} GMAC/s"
         )
 
 

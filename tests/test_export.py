@@ -116,9 +116,36 @@ def _parity_of_variant(tmp_path: Path, config: Any, seed: int) -> list[dict[str,
     with torch.no_grad():
         ref = m(torch.from_numpy(x)).double().numpy()
     assert float(np.max(np.abs(numpy_forward(path, x) - ref))) <= 1e-4
-    assert float(np.max(np.abs(load_rust(path).predict(x) - ref))) <= 1e-4
+    rust = load_rust(path)
+    assert float(np.max(np.abs(rust.predict(x) - ref))) <= 1e-4
+    assert rust.multiply_adds == _torch_multiply_adds(m)
     arch: list[dict[str, Any]] = NumpyCnn.load(path).architecture
     return arch
+
+
+def _torch_multiply_adds(m: PreloadCnn) -> int:
+    """Multiply-adds of one window through `m`'s convolutions and linear layers, counted by torch
+    from each layer's output shape (batch norm, activations and pooling not counted)."""
+    total = 0
+
+    def count(mod: torch.nn.Module, _inp: Any, out: torch.Tensor) -> None:
+        nonlocal total
+        if isinstance(mod, torch.nn.Conv1d):
+            total += out.numel() * mod.in_channels // mod.groups * mod.kernel_size[0]
+        else:
+            assert isinstance(mod, torch.nn.Linear)
+            total += out.numel() * mod.in_features
+
+    hooks = [
+        x.register_forward_hook(count)
+        for x in m.modules()
+        if isinstance(x, torch.nn.Conv1d | torch.nn.Linear)
+    ]
+    with torch.no_grad():
+        m(torch.zeros(1, 600))
+    for h in hooks:
+        h.remove()
+    return total
 
 
 def test_lowpass_front_end_exports_and_runs_in_rust(tmp_path: Path) -> None:

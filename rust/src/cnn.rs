@@ -258,6 +258,33 @@ fn in_member(m: usize, e: Error) -> Error {
     }
 }
 
+/// Multiply-adds of one pass of `layers` over an input of `input_len` samples (see
+/// [`Cnn::multiply_adds`]).
+fn multiply_adds(layers: &[Layer], input_len: usize) -> u64 {
+    let mut len = input_len;
+    let mut total = 0u64;
+    for l in layers {
+        match l {
+            Layer::Conv1d {
+                cin,
+                cout,
+                k,
+                stride,
+                pad_l,
+                pad_r,
+                ..
+            } => {
+                len = (len + pad_l + pad_r - k) / stride + 1;
+                total += (cin * cout * k * len) as u64;
+            }
+            Layer::MaxPool1d { k, stride } => len = (len - k) / stride + 1,
+            Layer::Linear { nin, nout, .. } => total += (nin * nout) as u64,
+            Layer::LeakyRelu { .. } | Layer::Flatten => {}
+        }
+    }
+    total
+}
+
 fn hex(digest: &[u8]) -> String {
     digest.iter().fold(String::new(), |mut s, b| {
         use std::fmt::Write;
@@ -389,6 +416,18 @@ impl Cnn {
     #[must_use]
     pub fn metadata(&self) -> &HashMap<String, String> {
         &self.metadata
+    }
+
+    /// Multiply-adds of one estimate: every member's convolutions (each output sample of each
+    /// filter: `cin x k`) and fully connected layers (`nin x nout`). Activations, pooling, the
+    /// normalisation and the biases are not counted. With a CPU's peak multiply-add rate this
+    /// bounds how fast any kernel can run the file.
+    #[must_use]
+    pub fn multiply_adds(&self) -> u64 {
+        self.nets
+            .iter()
+            .map(|n| multiply_adds(&n.layers, n.input_len))
+            .sum()
     }
 
     /// The layers of the first (for a one-network file, the only) member.
@@ -1573,7 +1612,7 @@ fn padded_phase_len(len: usize, pad_l: usize, k: usize, stride: usize, out_len: 
 
 #[cfg(test)]
 mod tests {
-    use super::{Cnn, Kernels, Layer, Simd, Workspace};
+    use super::{multiply_adds, Cnn, Kernels, Layer, Simd, Workspace};
 
     /// Deterministic pseudo-random numbers in [-1, 1).
     struct Lcg(u64);
@@ -1842,6 +1881,55 @@ mod tests {
             }
         }
         assert!(worst <= 1e-4, "max |SIMD - portable| = {worst} mmHg");
+    }
+
+    #[test]
+    fn multiply_adds_of_the_default_model_by_hand() {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../python/lvadcore/data/default_cnn.safetensors"
+        );
+        let cnn = Cnn::load(std::path::Path::new(path)).unwrap();
+        // Fig. 3 on 600 samples, cin x cout x kernel x output length: four 'same' convolutions at
+        // 600; stride 2 (padding 3) to 300, pooled to 150; stride 2 (padding 2) to 75, pooled to
+        // 37; two 'same' convolutions at 37; then 370 -> 100 -> 20 -> 1.
+        let convs = 3 * 30 * 600
+            + 3 * 3 * 20 * 600
+            + 3 * 5 * 10 * 600
+            + 5 * 10 * 7 * 600
+            + 10 * 10 * 7 * 300
+            + 10 * 10 * 5 * 75
+            + 2 * (10 * 10 * 3 * 37);
+        let fc = 370 * 100 + 100 * 20 + 20;
+        let per_net: u64 = convs + fc;
+        assert_eq!(per_net, 770_720);
+        assert_eq!(cnn.multiply_adds(), per_net * cnn.members() as u64);
+        // A strided, padded convolution with pooling, by hand.
+        let conv = Layer::Conv1d {
+            w: vec![0.0; 2 * 3 * 4],
+            b: vec![0.0; 3],
+            cin: 2,
+            cout: 3,
+            k: 4,
+            stride: 2,
+            pad_l: 1,
+            pad_r: 2,
+            plen: 0,
+            taps: Vec::new(),
+        };
+        // (10 + 1 + 2 - 4) / 2 + 1 = 5 outputs, pooled (5 - 2) / 1 + 1 = 4, flattened 12 -> 1.
+        let layers = [
+            conv,
+            Layer::MaxPool1d { k: 2, stride: 1 },
+            Layer::Flatten,
+            Layer::Linear {
+                w: vec![0.0; 12],
+                b: vec![0.0],
+                nin: 12,
+                nout: 1,
+            },
+        ];
+        assert_eq!(multiply_adds(&layers, 10), 2 * 3 * 4 * 5 + 12);
     }
 
     #[test]

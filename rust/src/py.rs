@@ -850,6 +850,12 @@ impl CnnModel {
         self.inner.members()
     }
 
+    /// Multiply-adds of one estimate (every member's convolutions and fully connected layers).
+    #[getter]
+    fn multiply_adds(&self) -> u64 {
+        self.inner.multiply_adds()
+    }
+
     /// The file's metadata (strings).
     #[getter]
     fn metadata(&self) -> std::collections::HashMap<String, String> {
