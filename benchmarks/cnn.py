@@ -95,7 +95,8 @@ def main() -> None:
         print(
             f"  side by side, {f['kernels']} kernels: median {f['median_us']:.1f} us per window (min "
             f"{f['min_us']:.1f}), {f['median_us_per_network']:.1f} us per network: "
-            f"{f['median_us'] / row['median_us']:.2f} x the time of {model.kernels}, {f['gmac_per_s']:.1f} GMAC/s"
+            f"{f['median_us'] / row['median_us']:.2f} x the time of {model.kernels}, "
+            f"{f['gmac_per_s']:.1f} GMAC/s"
         )
 
 
