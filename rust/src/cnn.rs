@@ -264,25 +264,33 @@ fn multiply_adds(layers: &[Layer], input_len: usize) -> u64 {
     let mut len = input_len;
     let mut total = 0u64;
     for l in layers {
-        match l {
+        let out = l.output_len(len);
+        total += match l {
+            Layer::Conv1d { cin, cout, k, .. } => (cin * cout * k * out) as u64,
+            Layer::Linear { nin, nout, .. } => (nin * nout) as u64,
+            _ => 0,
+        };
+        len = out;
+    }
+    total
+}
+
+impl Layer {
+    /// Samples per channel out of this layer for `len` in (convolution and pooling change it;
+    /// the count of a linear layer's outputs is its `nout`, of no use here, so `len` passes).
+    fn output_len(&self, len: usize) -> usize {
+        match self {
             Layer::Conv1d {
-                cin,
-                cout,
                 k,
                 stride,
                 pad_l,
                 pad_r,
                 ..
-            } => {
-                len = (len + pad_l + pad_r - k) / stride + 1;
-                total += (cin * cout * k * len) as u64;
-            }
-            Layer::MaxPool1d { k, stride } => len = (len - k) / stride + 1,
-            Layer::Linear { nin, nout, .. } => total += (nin * nout) as u64,
-            Layer::LeakyRelu { .. } | Layer::Flatten => {}
+            } => (len + pad_l + pad_r - k) / stride + 1,
+            Layer::MaxPool1d { k, stride } => (len - k) / stride + 1,
+            _ => len,
         }
     }
-    total
 }
 
 fn hex(digest: &[u8]) -> String {
@@ -1839,13 +1847,18 @@ mod tests {
         }
     }
 
-    #[test]
-    fn portable_matches_detected_on_default_model() {
+    /// The model that ships with the package.
+    fn default_model() -> Cnn {
         let path = concat!(
             env!("CARGO_MANIFEST_DIR"),
             "/../python/lvadcore/data/default_cnn.safetensors"
         );
-        let fast = Cnn::load(std::path::Path::new(path)).unwrap();
+        Cnn::load(std::path::Path::new(path)).unwrap()
+    }
+
+    #[test]
+    fn portable_matches_detected_on_default_model() {
+        let fast = default_model();
         assert_eq!(
             fast.kernels(),
             Simd::detect().kernels(),
@@ -1885,11 +1898,7 @@ mod tests {
 
     #[test]
     fn multiply_adds_of_the_default_model_by_hand() {
-        let path = concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../python/lvadcore/data/default_cnn.safetensors"
-        );
-        let cnn = Cnn::load(std::path::Path::new(path)).unwrap();
+        let cnn = default_model();
         // Fig. 3 on 600 samples, cin x cout x kernel x output length: four 'same' convolutions at
         // 600; stride 2 (padding 3) to 300, pooled to 150; stride 2 (padding 2) to 75, pooled to
         // 37; two 'same' convolutions at 37; then 370 -> 100 -> 20 -> 1.
