@@ -148,6 +148,32 @@ def test_ema_returns_the_moving_average_of_the_iterates(cohort: Windows) -> None
     assert not torch.equal(dict(avg.named_parameters())["layers.0.weight"], w2["layers.0.weight"])
 
 
+def test_weight_decay_is_decoupled_and_spares_biases_and_batch_norm(cohort: Windows) -> None:
+    """One AdamW step is the Adam step minus lr x weight_decay x the initial weight, for every
+    convolution and linear weight; biases and batch-norm parameters take the plain Adam step. 0 is
+    plain Adam, bit for bit."""
+    from lvadcore.model import PreloadCnn
+    from lvadcore.train import state_digest
+
+    base = TrainConfig(iterations=1, batch_size=32, seed=4, threads=2, lr=2e-3)
+    torch.manual_seed(base.seed)
+    w0 = dict(PreloadCnn().named_parameters())
+    plain = dict(fit(cohort.x, cohort.y, config=base).model.named_parameters())
+    decayed = fit(cohort.x, cohort.y, config=replace(base, weight_decay=0.3)).model
+    checked = 0
+    for name, p in decayed.named_parameters():
+        want = plain[name] - 2e-3 * 0.3 * w0[name] if p.ndim >= 2 else plain[name]
+        torch.testing.assert_close(p.detach(), want.detach(), rtol=1e-5, atol=1e-7)
+        checked += p.ndim >= 2
+    assert checked == 11  # eight convolutions, three linear layers
+    zero = fit(cohort.x, cohort.y, config=replace(base, weight_decay=0.0)).model
+    assert state_digest(zero) == state_digest(fit(cohort.x, cohort.y, config=base).model)
+    for bad in (-0.1, 1.5, float("nan"), True):
+        with pytest.raises(InvalidValueError) as e:
+            TrainConfig(weight_decay=bad)
+        assert e.value.field == "weight_decay"
+
+
 def test_ema_needs_batch_norm_recalibration() -> None:
     with pytest.raises(InvalidValueError, match="bn_recalibrate"):
         TrainConfig(ema=0.99)
@@ -335,6 +361,8 @@ def test_train_command_refuses_bad_settings_before_writing(tmp_path: Path) -> No
         ["--lowpass", "4"],
         ["--width", "0"],
         ["--width", "nan"],
+        ["--weight-decay", "-0.1"],
+        ["--weight-decay", "2"],
         ["--cv", "none", "--ensemble"],
         ["--ema", "0.99"],
         ["--ema", "1.5", "--bn-recalibrate", "5"],

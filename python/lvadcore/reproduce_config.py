@@ -10,7 +10,8 @@ Sections and keys (the defaults are `--quick`'s; `--full` uses the paper's sizes
     [windows]       length (samples of pump flow at 200 Hz fed to the CNN)
     [network]       fc, slope, dropout, batch_norm, width (`lvadcore.model.CnnConfig`; the convolutions are
                     Fig. 3's, their filter counts times width)
-    [training]      iterations, batch_size, lr, lr_schedule, seed, bn_recalibrate, precision, ema, dedupe
+    [training]      iterations, batch_size, lr, lr_schedule, seed, bn_recalibrate, precision, ema,
+                    weight_decay, dedupe
     [cv]            mode ("random": the paper's split of runs; "patient": split of patients), folds
     [model]         estimator ("folds": the mean of the CV fold models, no more training; "final": one
                     CNN trained on every window, the paper's)
@@ -235,6 +236,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
             "moving average of the weights, decay per iteration "
             "(0: off, the last iterate; needs bn_recalibrate >= 1)",
         ),
+        "weight_decay": Key(
+            real(0.0, 1.0),
+            "decoupled weight decay (AdamW) of the convolution and linear weights (0: off, plain Adam)",
+        ),
         "dedupe": Key(
             boolean,
             "train on distinct windows only (a scenario run repeats its patient's pre-scenario windows)",
@@ -313,6 +318,7 @@ FULL: dict[str, dict[str, Any]] = {
         # full runs were measured on bf16 hosts, where "auto" is "bf16".
         "precision": "auto",
         "ema": 0.0,
+        "weight_decay": 0.0,
         # Train on distinct windows only (the paper keeps every copy). Patient-grouped 10-fold CV of
         # the paper-size set: RMSE 2.11 mmHg against 2.44, better in 9 of the 10 folds [ASSUMED].
         "dedupe": True,

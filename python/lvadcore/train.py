@@ -115,6 +115,11 @@ class TrainConfig:
     # which must then be >= 1): the running statistics of training belong to the last weights.
     # 0: off, the last iterate (the paper's).
     ema: float = 0.0
+    # Decoupled weight decay (AdamW, Loshchilov and Hutter 2019): after each step every convolution
+    # and linear weight shrinks by lr x weight_decay of itself; biases and batch-norm scales and
+    # shifts are not decayed. A regulariser for the gap between training and unseen patients. 0: off,
+    # plain Adam (the paper's optimiser).
+    weight_decay: float = 0.0
 
     def __post_init__(self) -> None:
         for name, lo in (("iterations", 1), ("batch_size", 1), ("threads", 1), ("bn_recalibrate", 0)):
@@ -169,6 +174,19 @@ class TrainConfig:
                 field="bn_recalibrate",
                 value=str(self.bn_recalibrate),
                 allowed=">= 1 when ema > 0",
+            )
+        if not (
+            isinstance(self.weight_decay, int | float)
+            and not isinstance(self.weight_decay, bool)
+            and math.isfinite(self.weight_decay)
+            and 0.0 <= self.weight_decay <= 1.0
+        ):
+            raise InvalidValueError(
+                f"invalid value for 'weight_decay': {self.weight_decay!r} (allowed: finite, "
+                "0 <= weight_decay <= 1; 0 = off)",
+                field="weight_decay",
+                value=repr(self.weight_decay),
+                allowed="0 <= weight_decay <= 1",
             )
         if not (math.isfinite(self.lr) and self.lr > 0):
             raise InvalidValueError(
@@ -256,6 +274,16 @@ def _compiled_forward(precision: str = "fp32") -> Callable[[PreloadCnn, torch.Te
     return _compiled[precision]
 
 
+def _optimiser(model: PreloadCnn, cfg: TrainConfig) -> torch.optim.Optimizer:
+    """Adam, or with `cfg.weight_decay` AdamW decaying the weights of dimension >= 2 only."""
+    if cfg.weight_decay == 0:
+        return torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    weights = [p for p in model.parameters() if p.ndim >= 2]
+    rest = [p for p in model.parameters() if p.ndim < 2]
+    groups = [{"params": weights, "weight_decay": cfg.weight_decay}, {"params": rest, "weight_decay": 0.0}]
+    return torch.optim.AdamW(groups, lr=cfg.lr)
+
+
 def fit(
     x: NDArray[np.float32],
     y: NDArray[np.float32],
@@ -291,7 +319,7 @@ def fit(
     gen = torch.Generator().manual_seed(cfg.seed)
     noise_gen = torch.Generator().manual_seed(cfg.seed)
     sensor_gen = torch.Generator().manual_seed(cfg.seed + 1)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    opt = _optimiser(model, cfg)
     loss_fn = torch.nn.MSELoss()
     batch = min(cfg.batch_size, len(xs))
     batches = _batch_indices(len(xs), batch, gen)
@@ -961,9 +989,9 @@ def fold_model_paths(resume_dir: str | Path, folds: int) -> list[Path]:
 
 
 #: TrainConfig fields added after resumable CV runs were first written; left out of the key at 0/False.
-_LATER = ("dedupe", "ema", "offset_sd", "gain_sd", "noise_uniform")
+_LATER = ("dedupe", "ema", "offset_sd", "gain_sd", "noise_uniform", "weight_decay")
 #: The same for the final fits' keys (`_final_key`), first written later.
-_SEED_LATER = ("offset_sd", "gain_sd", "noise_uniform")
+_SEED_LATER = ("offset_sd", "gain_sd", "noise_uniform", "weight_decay")
 
 
 def _train_settings(cfg: TrainConfig, later: tuple[str, ...]) -> dict[str, Any]:

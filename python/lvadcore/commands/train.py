@@ -93,6 +93,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--augment-noise for all, so the network sees clean to noisy flow",
     )
     parser.add_argument(
+        "--weight-decay",
+        type=float,
+        default=0.0,
+        metavar="W",
+        help="decoupled weight decay (AdamW) of the convolution and linear weights, 0 to 1, e.g. 0.05 "
+        "(0: off, plain Adam, the paper's)",
+    )
+    parser.add_argument(
         "--lowpass",
         type=int,
         default=0,
@@ -326,6 +334,7 @@ def run(args: argparse.Namespace) -> int:
         bn_recalibrate=args.bn_recalibrate,
         dedupe=args.dedupe,
         ema=args.ema,
+        weight_decay=args.weight_decay,
     )
     # Checked before writing; None keeps the paper's network (and the resume keys of earlier runs).
     net = CnnConfig(lowpass=args.lowpass).widened(args.width) if args.lowpass or args.width != 1 else None
