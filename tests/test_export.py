@@ -142,7 +142,7 @@ def _torch_multiply_adds(m: PreloadCnn) -> int:
         if isinstance(x, torch.nn.Conv1d | torch.nn.Linear)
     ]
     with torch.no_grad():
-        m(torch.zeros(1, 600))
+        m(torch.zeros(1, m.config.input_length))
     for h in hooks:
         h.remove()
     return total

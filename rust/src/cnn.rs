@@ -276,8 +276,8 @@ fn multiply_adds(layers: &[Layer], input_len: usize) -> u64 {
 }
 
 impl Layer {
-    /// Samples per channel out of this layer for `len` in (convolution and pooling change it;
-    /// the count of a linear layer's outputs is its `nout`, of no use here, so `len` passes).
+    /// Samples per channel out of this layer for `len` samples in: convolution and pooling change
+    /// it, the other layers pass it on (a linear layer's output count is its `nout`).
     fn output_len(&self, len: usize) -> usize {
         match self {
             Layer::Conv1d {
@@ -971,11 +971,10 @@ fn build_plan(layers: &[Layer], input_len: usize, regs: Registers) -> (Vec<Op>, 
                 k,
                 stride,
                 pad_l,
-                pad_r,
                 ..
             } => {
                 let (cin, cout, k, stride) = (*cin, *cout, *k, *stride);
-                let conv_len = (len + pad_l + pad_r - k) / stride + 1;
+                let conv_len = layer.output_len(len);
                 // A following LeakyReLU (monotonic) and non-overlapping max pooling fuse in.
                 let mut next = layers[li + 1..].iter();
                 let mut after = next.next();
@@ -1056,7 +1055,7 @@ fn build_plan(layers: &[Layer], input_len: usize, regs: Registers) -> (Vec<Op>, 
             },
             Layer::MaxPool1d { .. } if skip_pool => skip_pool = false,
             Layer::MaxPool1d { k, stride } => {
-                len = (len - k) / stride + 1;
+                len = layer.output_len(len);
                 plan.push(Op::MaxPool {
                     k: *k,
                     stride: *stride,
