@@ -208,7 +208,7 @@ def test_print_config_round_trips(tmp_path: Path, capsys: pytest.CaptureFixture[
         ("[cv]\nfolds = 17\nmode = 'patient'\n", InvalidValueError, "cv.folds"),
         ("[cv]\nmode = 'loo'\n", InvalidValueError, "cv.mode"),
         ("[training]\nlr = 0.0\n", InvalidValueError, "training.lr"),
-        ("[training]\nweight_decay = 1.5\n", InvalidValueError, "training.weight_decay"),
+        ("[training]\nweight_decay = 15\n", InvalidValueError, "training.weight_decay"),
         ("[network]\nbatch_norm = 1\n", InvalidValueError, "network.batch_norm"),
         ("[network]\nwidth = 0\n", InvalidValueError, "network.width"),
         ("[protocol]\nt_end = 60.0\n", InvalidValueError, "protocol.t_end"),

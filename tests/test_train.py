@@ -168,7 +168,7 @@ def test_weight_decay_is_decoupled_and_spares_biases_and_batch_norm(cohort: Wind
     assert checked == 11  # eight convolutions, three linear layers
     zero = fit(cohort.x, cohort.y, config=replace(base, weight_decay=0.0)).model
     assert state_digest(zero) == state_digest(fit(cohort.x, cohort.y, config=base).model)
-    for bad in (-0.1, 1.5, float("nan"), True):
+    for bad in (-0.1, 10.5, float("nan"), True):
         with pytest.raises(InvalidValueError) as e:
             TrainConfig(weight_decay=bad)
         assert e.value.field == "weight_decay"
@@ -362,7 +362,7 @@ def test_train_command_refuses_bad_settings_before_writing(tmp_path: Path) -> No
         ["--width", "0"],
         ["--width", "nan"],
         ["--weight-decay", "-0.1"],
-        ["--weight-decay", "2"],
+        ["--weight-decay", "12"],
         ["--cv", "none", "--ensemble"],
         ["--ema", "0.99"],
         ["--ema", "1.5", "--bn-recalibrate", "5"],

@@ -237,7 +237,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
             "(0: off, the last iterate; needs bn_recalibrate >= 1)",
         ),
         "weight_decay": Key(
-            real(0.0, 1.0),
+            real(0.0, 10.0),
             "decoupled weight decay (AdamW) of the convolution and linear weights (0: off, plain Adam)",
         ),
         "dedupe": Key(

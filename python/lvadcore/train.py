@@ -179,14 +179,14 @@ class TrainConfig:
             isinstance(self.weight_decay, int | float)
             and not isinstance(self.weight_decay, bool)
             and math.isfinite(self.weight_decay)
-            and 0.0 <= self.weight_decay <= 1.0
+            and 0.0 <= self.weight_decay <= 10.0
         ):
             raise InvalidValueError(
                 f"invalid value for 'weight_decay': {self.weight_decay!r} (allowed: finite, "
-                "0 <= weight_decay <= 1; 0 = off)",
+                "0 <= weight_decay <= 10; 0 = off)",
                 field="weight_decay",
                 value=repr(self.weight_decay),
-                allowed="0 <= weight_decay <= 1",
+                allowed="0 <= weight_decay <= 10",
             )
         if not (math.isfinite(self.lr) and self.lr > 0):
             raise InvalidValueError(

@@ -97,7 +97,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=0.0,
         metavar="W",
-        help="decoupled weight decay (AdamW) of the convolution and linear weights, 0 to 1, e.g. 0.05 "
+        help="decoupled weight decay (AdamW) of the convolution and linear weights, 0 to 10, e.g. 1 "
         "(0: off, plain Adam, the paper's)",
     )
     parser.add_argument(
