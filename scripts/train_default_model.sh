@@ -9,12 +9,14 @@
 # `lvadcore reproduce --full`) and out/train-200-seed2 (200 patients, seed 2, disjoint from the first),
 # generated when missing (7200 runs: 10 min on 2 cores, the two cohorts side by side, 2026-12-21).
 # Training: `lvadcore train --cv none --final-seeds 0,1`: two networks, seeds 0 and 1, each on every
-# distinct window (dedupe) with Adam, batch 1102, 2000 iterations, cosine learning rate from 3e-3,
-# bf16 autocast, one torch thread each, side by side: 18 min on a 2-core host with AVX-512 BF16 or
-# AMX (2026-12-14), 72 min on one without (2026-12-21: 4303 and 4220 s). The shipped file is their
+# distinct window (dedupe) with AdamW (decoupled weight decay 1 of the convolution and linear
+# weights), batch 1102, 2000 iterations, cosine learning rate from 3e-3, fp32, one torch thread each,
+# side by side: about 21 min on a 2-core AMD EPYC Zen 3 host (2026-12-22). The shipped file is their
 # ensemble (the mean of the two estimates). With the same thread count, torch version and CPU type
 # each member is reproduced bit for bit; its metadata carries its checksum, seed, settings and
 # training-set fit, and the ensemble's the training cohorts' seeds (checked by lvadcore evaluate).
+# PRECISION=bf16 trains with bf16 autocast instead (faster on CPUs with AVX-512 BF16 or AMX, slower
+# without; other weights), WEIGHT_DECAY=0 with plain Adam (the model shipped until 2026-12-22).
 # Calibration: split-conformal 90 % intervals on out/test-30 (30 patients, seed 1001, disjoint from
 # out/train-100; the held-out cohort of docs/reliability.md).
 set -euo pipefail
@@ -24,6 +26,8 @@ DATA_A=${DATA_A:-out/train-100}
 DATA_B=${DATA_B:-out/train-200-seed2}
 TEST=${TEST:-out/test-30}
 OUT=${OUT:-out/default-model}
+PRECISION=${PRECISION:-fp32}
+WEIGHT_DECAY=${WEIGHT_DECAY:-1}
 SPEEDS=2000,2600,3000,3400
 
 if [[ ! -f "$DATA_A/runs.parquet" ]]; then
@@ -39,7 +43,8 @@ if [[ ! -f "$TEST/runs.parquet" ]]; then
     --disjoint-from "$DATA_A"
 fi
 "$LVADCORE" train --data "$DATA_A" "$DATA_B" --cv none --final-seeds 0,1 --workers 2 --threads 2 \
-  --iterations 2000 --precision bf16 --resume --no-progress --out "$OUT"
+  --iterations 2000 --precision "$PRECISION" --weight-decay "$WEIGHT_DECAY" --resume --no-progress \
+  --out "$OUT"
 cp "$OUT/model.safetensors" python/lvadcore/data/default_cnn.safetensors
 "$LVADCORE" conformal --model python/lvadcore/data/default_cnn.safetensors --data "$TEST" --alpha 0.1 \
   --out "$OUT/conformal" --save python/lvadcore/data/default_cnn.conformal.json
