@@ -23,6 +23,7 @@ torch = pytest.importorskip("torch")
 from lvadcore.errors import InvalidValueError  # noqa: E402
 from lvadcore.export import NumpyCnn  # noqa: E402
 from lvadcore.metrics import agreement  # noqa: E402
+from lvadcore.reproduce_config import DEFAULT_WEIGHT_DECAY, defaults  # noqa: E402
 from lvadcore.train import (  # noqa: E402
     TrainConfig,
     cross_validate,
@@ -318,6 +319,9 @@ def test_train_command_writes_its_outputs(tmp_path: Path) -> None:
     assert (out_dir / "cv_patient_predictions.npz").is_file()
     info = NumpyCnn.load(out_dir / "model.safetensors").train_info
     assert info["seed"] == 0 and info["cv"]["mode"] == "patient" and info["patients"] == 3
+    # The command's default weight decay is the project's (reproduce's too); the library's is Adam's.
+    assert info["train"]["weight_decay"] == DEFAULT_WEIGHT_DECAY == defaults()["training"]["weight_decay"]
+    assert DEFAULT_WEIGHT_DECAY > 0 and TrainConfig().weight_decay == 0
     # --ensemble: the mean of the three fold models, each kept in DIR/folds.
     ens = load_numpy(out_dir / "ensemble.safetensors")
     assert isinstance(ens, NumpyEnsemble) and len(ens.members) == 3 and ens.train_info["patients"] == 3

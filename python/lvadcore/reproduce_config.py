@@ -238,7 +238,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         ),
         "weight_decay": Key(
             real(0.0, 10.0),
-            "decoupled weight decay (AdamW) of the convolution and linear weights (0: off, plain Adam)",
+            "decoupled weight decay (AdamW) of the convolution and linear weights "
+            "(0: off, plain Adam, the paper's)",
         ),
         "dedupe": Key(
             boolean,
@@ -272,7 +273,13 @@ def _paper_ffdl() -> dict[str, Any]:
     return {k: list(v) if isinstance(v, list) else v for k, v in PAPER_FFDL.items()}
 
 
-#: The paper's study (section II): 100 x 6 x 4 training runs, 10-fold CV with Adam 1000 x 1102, 30 x 6 tests.
+#: The paper's study (section II): 100 x 6 x 4 training runs, 10-fold CV, 1000 x 1102, 30 x 6 tests.
+#: Decoupled weight decay (AdamW) of `lvadcore train` and `lvadcore reproduce` since 2026-12-22; the
+#: paper names plain Adam (0, `TrainConfig`'s own default). Patient-grouped 10-fold CV of the
+#: paper-size set: RMSE 1.571 mmHg (R 0.980) against 1.665 with 1 and 2.11 with Adam; `--quick`:
+#: Table III 2.48 against 2.80 mmHg with Adam [ASSUMED, docs/model.md assumption 17].
+DEFAULT_WEIGHT_DECAY = 3.0
+
 FULL: dict[str, dict[str, Any]] = {
     "study": {"preset": "default", "spread": 0.2, "threads": 0, "cv_workers": 0},
     "train_cohort": {
@@ -318,7 +325,7 @@ FULL: dict[str, dict[str, Any]] = {
         # full runs were measured on bf16 hosts, where "auto" is "bf16".
         "precision": "auto",
         "ema": 0.0,
-        "weight_decay": 0.0,
+        "weight_decay": DEFAULT_WEIGHT_DECAY,
         # Train on distinct windows only (the paper keeps every copy). Patient-grouped 10-fold CV of
         # the paper-size set: RMSE 2.11 mmHg against 2.44, better in 9 of the 10 folds [ASSUMED].
         "dedupe": True,

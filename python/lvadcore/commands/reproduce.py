@@ -19,8 +19,9 @@ preload and constant speed: Tables IV-V, Fig. 4) -> report (DIR/report.html, sel
 DIR/report.md; DIR/results.json). The log with stage run times is DIR/reproduce.log.
 
 --quick (default) is sized for about 15 minutes on 2 cores; --full is the paper's sizes (100 x 6 x 4
-training runs, 10 folds of 1000 Adam iterations at batch 1102, 30 x 6 test patients). Every choice is
-in one TOML file: `lvadcore reproduce --print-config [--full] > my.toml`, edit, then
+training runs, 10 folds of 1000 iterations at batch 1102, 30 x 6 test patients; AdamW with decoupled
+weight decay 3 where the paper has Adam). Every choice is in one TOML file: `lvadcore reproduce
+--print-config [--full] > my.toml`, edit, then
 `lvadcore reproduce --config my.toml --out DIR` (the file's values replace the defaults).
 
 Example:

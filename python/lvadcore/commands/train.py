@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from lvadcore.errors import FormatError, InvalidValueError
+from lvadcore.reproduce_config import DEFAULT_WEIGHT_DECAY
 
 NAME = "train"
 HELP = "cross-validate the preload CNN on a cohort directory and export a model (needs the 'train' extra)"
@@ -95,10 +96,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--weight-decay",
         type=float,
-        default=0.0,
+        default=DEFAULT_WEIGHT_DECAY,
         metavar="W",
-        help="decoupled weight decay (AdamW) of the convolution and linear weights, 0 to 10, e.g. 1 "
-        "(0: off, plain Adam, the paper's)",
+        help="decoupled weight decay (AdamW) of the convolution and linear weights, 0 to 10 "
+        f"(default {DEFAULT_WEIGHT_DECAY:g}; 0: off, plain Adam, the paper's)",
     )
     parser.add_argument(
         "--lowpass",
