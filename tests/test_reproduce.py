@@ -57,6 +57,8 @@ def test_report_and_results(study: tuple[Path, dict[str, dict[str, Any]]]) -> No
     for title in ("Table III", "Table IV", "Table V", "Model assumptions", "Configuration"):
         assert title in md and title in page
     assert "| Average |" in md and "All scenarios" in md
+    # The introduction names the optimiser the run used (the default decays the weights).
+    assert "8 AdamW (decoupled weight decay 3) iterations at batch 64" in md
     # Self-contained: every image is a data URI, and there are the expected figures.
     srcs = re.findall(r'src="([^"]*)"', page)
     assert len(srcs) >= 7 and all(s.startswith("data:image/png;base64,") for s in srcs)
