@@ -27,6 +27,10 @@ from numpy.typing import NDArray
 
 from lvadcore.evaluate import _on_pairs, evaluate
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from cv_error_breakdown import group_mean_share
+
 BANDS = (
     (-np.inf, 0.0),
     (0.0, 4.0),
@@ -44,19 +48,17 @@ def _rms(x: NDArray[np.float64]) -> float:
 
 
 def breakdown(
-    errors: dict[tuple[int, str], NDArray[np.float64]], measured: NDArray[np.float64]
+    err: NDArray[np.float64], measured: NDArray[np.float64], patient: NDArray[Any], run: NDArray[Any]
 ) -> dict[str, Any]:
-    """The split of the pooled errors (`errors[(patient, scenario)]`: estimate - measured per pair, in
-    run order; `measured`: the measured preload of the same pairs, concatenated in that order)."""
-    keys = list(errors)
-    err = np.concatenate([errors[k] for k in keys])
-    run_mean = np.concatenate([np.full(len(errors[k]), errors[k].mean()) for k in keys])
-    pids = sorted({p for p, _ in keys})
-    by_patient = {p: np.concatenate([errors[k] for k in keys if k[0] == p]) for p in pids}
-    pat_mean = np.concatenate([np.full(len(errors[k]), by_patient[k[0]].mean()) for k in keys])
+    """The split of the pooled errors `err` (estimate - measured per pair), with each pair's measured
+    preload, patient and run (any labels; a run's pairs in beat order)."""
+    rmse = _rms(err)
+    within = group_mean_share(err, run)["rms_left"]
+    within_patient = group_mean_share(err, patient)["rms_left"]
     ac = []
-    for k in keys:
-        rest = errors[k] - errors[k].mean()
+    for r in dict.fromkeys(run.tolist()):
+        e = err[run == r]
+        rest = e - e.mean()
         if len(rest) > 5 and rest.std() > 0:
             ac.append(float(np.corrcoef(rest[:-1], rest[1:])[0, 1]))
     total = float(np.sum(err**2))
@@ -75,15 +77,17 @@ def breakdown(
         )
     return {
         "pairs": int(err.size),
-        "rmse": _rms(err),
-        "run_bias": _rms(run_mean),
-        "within_run": _rms(err - run_mean),
-        "patient_bias": _rms(pat_mean),
+        "rmse": rmse,
+        # The RMS of each pair's group mean: what is left of the RMSE^2 after the within-group rest.
+        "run_bias": float(np.sqrt(max(rmse**2 - within**2, 0.0))),
+        "within_run": within,
+        "patient_bias": float(np.sqrt(max(rmse**2 - within_patient**2, 0.0))),
         "within_run_lag1_autocorrelation_median": float(np.median(ac)) if ac else float("nan"),
         "bands": bands,
         "patients": {
-            str(p): {"rmse": _rms(v), "bias": float(v.mean()), "pairs": int(v.size)}
-            for p, v in by_patient.items()
+            str(p): {"rmse": _rms(e), "bias": float(e.mean()), "pairs": int(e.size)}
+            for p in sorted(set(patient.tolist()))
+            for e in [err[patient == p]]
         },
     }
 
@@ -98,16 +102,18 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     ev = evaluate(args.model, args.patients, args.seed, threads=args.threads, progress=False, figures=False)
     t_control = float(ev.config["protocol"]["t_control"])
-    errors: dict[tuple[int, str], NDArray[np.float64]] = {}
-    measured = []
-    for (pid, sc, var), tr in sorted(ev.traces.items()):
+    parts: list[NDArray[np.float64]] = []
+    patient: list[int] = []
+    run: list[int] = []
+    for (pid, _, var), tr in sorted(ev.traces.items()):
         if var != "estimated" or tr.row.get("status") != "ok":
             continue
         pairs = _on_pairs(tr.estimates, t_control)
-        if len(pairs):
-            errors[(pid, sc)] = pairs[:, 2] - pairs[:, 3]
-            measured.append(pairs[:, 3])
-    doc = breakdown(errors, np.concatenate(measured))
+        parts.append(pairs)
+        patient += [pid] * len(pairs)
+        run += [len(parts)] * len(pairs)
+    p = np.concatenate(parts)
+    doc = breakdown(p[:, 2] - p[:, 3], p[:, 3], np.asarray(patient), np.asarray(run))
     doc["table4_all_rmse"] = float(ev.table4.loc["all", "rmse"])
     print(
         f"{doc['pairs']} pairs: RMSE {doc['rmse']:.3f} mmHg (Table IV: {doc['table4_all_rmse']:.3f}); "

@@ -19,9 +19,11 @@ def test_breakdown_splits_the_squared_error_into_run_bias_and_rest() -> None:
     # Patient 0: runs with errors (1, 3) and (-1, -1); patient 1: one run of six 2s. 10 pairs,
     # squared error 36 -> RMSE sqrt(3.6); run means 2, -1, 2 -> run bias sqrt((2*4 + 2*1 + 6*4)/10);
     # rest (-1, 1, 0, ...) -> sqrt(2/10); patient means 0.5 and 2 -> sqrt((4*0.25 + 6*4)/10).
-    errors = {(0, "a"): np.array([1.0, 3.0]), (0, "b"): np.array([-1.0, -1.0]), (1, "a"): np.full(6, 2.0)}
+    err = np.array([1.0, 3.0, -1.0, -1.0, *[2.0] * 6])
     measured = np.array([-1.0, 2.0, 10.0, 10.0, 30.0, 30.0, 30.0, 30.0, 30.0, 30.0])
-    d = t4.breakdown(errors, measured)
+    patient = np.array([0, 0, 0, 0, *[1] * 6])
+    run = np.array([0, 0, 1, 1, *[2] * 6])
+    d = t4.breakdown(err, measured, patient, run)
     assert d["pairs"] == 10
     assert math.isclose(d["rmse"], math.sqrt(3.6))
     assert math.isclose(d["run_bias"], math.sqrt(3.4))

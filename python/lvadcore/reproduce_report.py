@@ -332,7 +332,7 @@ def _stage_rows(records: dict[str, dict[str, Any]]) -> list[list[str]]:
 
 def _intro(cfg: Any, t3: dict[str, Any]) -> str:
     tc, te, tr = cfg["train_cohort"], cfg["test_cohort"], cfg["training"]
-    wd = float(tr.get("weight_decay", 0.0))
+    wd = float(tr["weight_decay"])
     optimiser = f"AdamW (decoupled weight decay {wd:g})" if wd > 0 else "Adam"
     return (
         f"Training cohort: {tc['patients']} patients x {len(tc['scenarios'])} scenarios x "
