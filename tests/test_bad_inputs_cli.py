@@ -163,6 +163,17 @@ CASES: list[CliCase] = [
         ["nodata", "runs.parquet"],
     ),
     ("estimate t-pump-on text", [*EST, "--t-pump-on", "x"], ["--t-pump-on", "invalid float value", "'x'"]),
+    (
+        "recalibrate data missing",
+        ["recalibrate", "--model", str(TINY), "--data", str(DIR / "nodata"), "--out", str(OUT)],
+        ["nodata", "runs.parquet"],
+    ),
+    (
+        "recalibrate model a pickle",
+        ["recalibrate", "--model", str(NOT_A_MODEL), "--data", str(EMPTY_DATA), "--out", str(OUT)],
+        ["model.safetensors"],
+    ),
+    ("recalibrate out missing", ["recalibrate", "--data", str(EMPTY_DATA)], ["--out", "required"]),
     ("evaluate patients zero", [*EVAL, "--patients", "0"], ["'patients'", "0", "integer >= 1"]),
     ("evaluate threads negative", [*EVAL, "--threads=-1"], ["'threads'", "-1", ">= 0"]),
     ("evaluate u-scale zero", [*EVAL, "--u-scale", "0"], ["'u_scale'", "0", "0.001 <= u_scale"]),

@@ -368,6 +368,13 @@ def test_train_command_refuses_bad_settings_before_writing(tmp_path: Path) -> No
         ["--weight-decay", "-0.1"],
         ["--weight-decay", "12"],
         ["--cv", "none", "--ensemble"],
+        ["--only-folds", "11"],  # out of the 10 folds
+        ["--only-folds", "3-1"],
+        ["--only-folds", "2,2"],
+        ["--only-folds", "x"],
+        ["--only-folds", "1", "--max-folds", "2"],
+        ["--only-folds", "1", "--ensemble"],
+        ["--cv", "none", "--only-folds", "1"],
         ["--ema", "0.99"],
         ["--ema", "1.5", "--bn-recalibrate", "5"],
         ["--final-seeds", "1,1"],
@@ -540,6 +547,88 @@ def test_parallel_folds_are_the_serial_folds(cohort: Windows, tmp_path: Path) ->
         np.testing.assert_allclose(NumpyCnn.load(path).predict(cohort.x[va]), par.predicted[va], atol=1e-3)
     np.testing.assert_array_equal(par.fold_of, serial.fold_of)
     assert par.fold_metrics == serial.fold_metrics
+
+
+def test_recalibrated_output_is_the_least_squares_map_of_the_same_network(cohort: Windows) -> None:
+    """recalibrate_output changes the output normalisation only: the weights are those of the same
+    fit without it, and on the training windows the estimates then have no mean error and slope 1."""
+    from lvadcore.recalibration import fit_affine
+
+    cfg = replace(QUICK, iterations=120, weight_decay=3.0)
+    plain = fit(cohort.x, cohort.y, config=cfg).model
+    refit = fit(cohort.x, cohort.y, config=replace(cfg, recalibrate_output=True)).model
+    ours, theirs = refit.state_dict(), plain.state_dict()
+    changed = {k for k in ours if not torch.equal(ours[k], theirs[k])}
+    assert changed == {"output_mean", "output_std"}
+    raw, est = predict(plain, cohort.x), predict(refit, cohort.x)
+    again = fit_affine(est, cohort.y)
+    assert again.slope == pytest.approx(1.0, abs=1e-4) and abs(again.intercept) < 1e-3
+    assert again.before["rmse"] <= fit_affine(raw, cohort.y).before["rmse"] + 1e-9
+    first = fit_affine(raw, cohort.y)
+    np.testing.assert_allclose(est, first.apply(raw), atol=2e-4)
+    assert first.slope > 1.0  # weight decay pulled the estimates toward the label mean
+
+
+def test_cv_recalibration_script_is_the_cv_with_recalibrated_output(cohort: Windows, tmp_path: Path) -> None:
+    """scripts/cv_recalibration.py, from the folds of a CV without recalibration, gives the out-of-fold
+    estimates of the same CV trained with recalibrate_output (the weights are the same)."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "cv_recalibration.py"
+    spec = importlib.util.spec_from_file_location("cv_recalibration", path)
+    assert spec is not None and spec.loader is not None
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    cfg = replace(QUICK, iterations=100, weight_decay=3.0, threads=1, dedupe=True)
+    cross_validate(cohort, "patient", folds=4, config=cfg, only_folds=[2, 3], resume_dir=tmp_path)
+    rows = script.recalibrated_folds(cohort, tmp_path)
+    assert [r["fold"] for r in rows] == [2, 3]
+    refit = cross_validate(
+        cohort, "patient", folds=4, config=replace(cfg, recalibrate_output=True), only_folds=[2, 3]
+    )
+    for r, m in zip(rows, refit.fold_metrics, strict=True):
+        np.testing.assert_allclose(r["estimate"], refit.predicted[r["va"]], atol=2e-3)
+        assert r["after"]["rmse"] == pytest.approx(m["rmse"], abs=1e-3)
+        assert r["slope"] > 1.0 and r["training"]["after"]["rmse"] <= r["training"]["before"]["rmse"]
+
+
+def test_cv_split_between_machines_merges_into_the_whole(
+    cohort: Windows, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """only_folds: two runs of disjoint fold sets into two directories give each fold the serial
+    run's estimates; their merged fold files let a run of all folds train none and equal the serial
+    run of every fold."""
+    from lvadcore import train
+
+    cfg = TrainConfig(iterations=3, batch_size=32, seed=4, threads=1)
+    whole = cross_validate(cohort, "patient", folds=4, config=cfg)
+    a = cross_validate(cohort, "patient", folds=4, config=cfg, only_folds=[3, 1], resume_dir=tmp_path / "a")
+    b = cross_validate(cohort, "patient", folds=4, config=cfg, only_folds=[2, 4], resume_dir=tmp_path / "b")
+    assert a.numbers() == [1, 3] and b.numbers() == [2, 4] and whole.numbers() == [1, 2, 3, 4]
+    assert list(a.table().index) == ["1", "3", "Average"] and a.to_dict()["fold_numbers"] == [1, 3]
+    assert sorted(p.name for p in (tmp_path / "a").glob("*.npz")) == ["fold_1.npz", "fold_3.npz"]
+    for part in (a, b):
+        done = part.fold_of >= 0
+        assert set(np.unique(part.fold_of[done]) + 1) == set(part.numbers())
+        np.testing.assert_array_equal(part.predicted[done], whole.predicted[done])
+        assert part.fold_metrics == [whole.fold_metrics[n - 1] for n in part.numbers()]
+    merged = tmp_path / "merged"
+    merged.mkdir()
+    for f in [*(tmp_path / "a").iterdir(), *(tmp_path / "b").iterdir()]:
+        shutil.copyfile(f, merged / f.name)
+    monkeypatch.setattr(train, "fit", lambda *a, **k: pytest.fail("a merged fold was trained again"))
+    again = cross_validate(cohort, "patient", folds=4, config=cfg, resume_dir=merged)
+    np.testing.assert_array_equal(again.predicted, whole.predicted)
+    assert again.fold_metrics == whole.fold_metrics
+
+
+@pytest.mark.parametrize("only", [[0], [5], [2, 2], [], [True]])
+def test_only_folds_out_of_range_is_a_typed_error(cohort: Windows, only: list[int]) -> None:
+    with pytest.raises(InvalidValueError, match="only_folds") as e:
+        cross_validate(cohort, "patient", folds=4, config=QUICK, only_folds=only)
+    assert e.value.field == "only_folds" and "1-4" in str(e.value.allowed)
+    with pytest.raises(InvalidValueError, match="only_folds"):
+        cross_validate(cohort, "patient", folds=4, config=QUICK, only_folds=[1], max_folds=2)
 
 
 def test_seed_members_are_the_single_fits_and_resume(cohort: Windows, tmp_path: Path) -> None:

@@ -15,6 +15,7 @@ from lvadcore.commands import cohort, estimate, evaluate, params, reproduce, sim
 from lvadcore.commands import conformal as conformal_cmd
 from lvadcore.commands import ensemble as ensemble_cmd
 from lvadcore.commands import faults as faults_cmd
+from lvadcore.commands import recalibrate as recalibrate_cmd
 from lvadcore.commands import robustness as robustness_cmd
 from lvadcore.errors import LvadError, SimulationError
 
@@ -30,6 +31,7 @@ class Command(Protocol):
 # Each later subcommand (cohort, train, evaluate, reproduce) is one more module in this tuple.
 COMMANDS: tuple[Command, ...] = (simulate, params, cohort, train, ensemble_cmd, estimate, evaluate, reproduce)
 COMMANDS += (robustness_cmd, conformal_cmd)  # estimator robustness and prediction intervals (issue 7)
+COMMANDS += (recalibrate_cmd,)  # affine output recalibration of a CNN file (issue 5)
 COMMANDS += (faults_cmd,)  # the fault campaign of the supervised loop (issue 7)
 
 # Exit codes: 2 for bad input (as argparse uses), 1 for a run that failed.

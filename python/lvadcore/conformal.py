@@ -518,10 +518,23 @@ def sidecar_path(model: str | Path) -> Path:
 
 
 def model_checksum(model: str | Path) -> str:
+    """The identity a calibration records of its model: the file's checksum (of the weight tensors)
+    and, for a file `lvadcore.recalibration` rewrote, a digest of every network's output map after
+    it (same weights, other estimates: a calibration of the file before does not hold)."""
+    import hashlib
+
     from lvadcore.export import read_safetensors
 
     _, meta = read_safetensors(model)
-    return str(meta.get("checksum", ""))
+    digest = str(meta.get("checksum", ""))
+    try:
+        info = json.loads(meta.get("train_info", "{}"))
+    except ValueError:
+        info = {}
+    if not (isinstance(info, dict) and info.get("recalibration")):
+        return digest
+    maps = sorted((k, v) for k, v in meta.items() if k.endswith(("output_mean", "output_std")))
+    return f"{digest}+{hashlib.sha256(json.dumps(maps).encode()).hexdigest()[:16]}"
 
 
 def interval(

@@ -11,7 +11,7 @@ Sections and keys (the defaults are `--quick`'s; `--full` uses the paper's sizes
     [network]       fc, slope, dropout, batch_norm, width (`lvadcore.model.CnnConfig`; the convolutions are
                     Fig. 3's, their filter counts times width)
     [training]      iterations, batch_size, lr, lr_schedule, seed, bn_recalibrate, precision, ema,
-                    weight_decay, dedupe
+                    weight_decay, dedupe, recalibrate_output
     [cv]            mode ("random": the paper's split of runs; "patient": split of patients), folds
     [model]         estimator ("folds": the mean of the CV fold models, no more training; "final": one
                     CNN trained on every window, the paper's)
@@ -245,6 +245,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
             boolean,
             "train on distinct windows only (a scenario run repeats its patient's pre-scenario windows)",
         ),
+        "recalibrate_output": Key(
+            boolean,
+            "after training, refit each network's output as a + b x estimate on its training windows "
+            "(false: the network as trained, the paper's)",
+        ),
     },
     "cv": {
         "mode": Key(
@@ -329,6 +334,7 @@ FULL: dict[str, dict[str, Any]] = {
         # Train on distinct windows only (the paper keeps every copy). Patient-grouped 10-fold CV of
         # the paper-size set: RMSE 2.11 mmHg against 2.44, better in 9 of the 10 folds [ASSUMED].
         "dedupe": True,
+        "recalibrate_output": False,
     },
     "cv": {"mode": "random", "folds": 10},
     # The mean of the ten CV fold models, not the paper's one more CNN on every window: no more

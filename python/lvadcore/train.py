@@ -40,7 +40,8 @@ from lvadcore._spec import check_choice
 from lvadcore.errors import FormatError, InvalidValueError, LvadError
 from lvadcore.metrics import agreement, table
 from lvadcore.model import CnnConfig, PreloadCnn
-from lvadcore.windows import Windows, copy_groups
+from lvadcore.recalibration import Recalibration, check_slope, fit_affine
+from lvadcore.windows import Windows, distinct_rows
 
 CvMode = Literal["patient", "random"]
 CV_MODES: tuple[str, ...] = ("patient", "random")
@@ -120,6 +121,12 @@ class TrainConfig:
     # shifts are not decayed. A regulariser for the gap between training and unseen patients. 0: off,
     # plain Adam (the paper's optimiser).
     weight_decay: float = 0.0
+    # Output recalibration after training: the training windows' labels regressed on the finished
+    # network's own estimates (least squares, `lvadcore.recalibration.fit_affine`), and the map
+    # folded into the output normalisation (`recalibrate_output`). It takes out the pull toward the
+    # label mean that weight decay puts on the estimates, at no cost per beat. False: the network as
+    # trained (the paper's).
+    recalibrate_output: bool = False
 
     def __post_init__(self) -> None:
         for name, lo in (("iterations", 1), ("batch_size", 1), ("threads", 1), ("bn_recalibrate", 0)):
@@ -371,7 +378,23 @@ def fit(
     if cfg.bn_recalibrate > 0:
         recalibrate_batch_norm(model, xs, cfg.bn_recalibrate, batch, cfg.seed)
     model.eval()
+    if cfg.recalibrate_output:
+        recalibrate_output(model, x, y)
     return FitResult(model, losses, time.perf_counter() - t0)
+
+
+def recalibrate_output(model: PreloadCnn, x: NDArray[np.float32], y: NDArray[np.float32]) -> Recalibration:
+    """Fit `y ~ a + b x estimate` on windows `x` with `model`'s own estimates (eval mode, the Rust
+    engine of its exported file) and fold the map into its output normalisation, so that the model
+    then estimates `a + b x` what it did. A slope outside `lvadcore.recalibration.SLOPE_RANGE`
+    (a network that has not learnt) raises `InvalidValueError` and leaves the model as it was."""
+    fit = fit_affine(predict(model, x, engine="rust"), y)
+    check_slope(fit)
+    mean, std = float(model.output_mean), float(model.output_std)
+    model.set_normalisation(
+        float(model.input_mean), float(model.input_std), fit.intercept + fit.slope * mean, fit.slope * std
+    )
+    return fit
 
 
 @dataclass
@@ -596,13 +619,6 @@ def teacher_targets(
     return targets.astype(np.float32), record
 
 
-def distinct_rows(x: NDArray[np.float32], y: NDArray[np.float32]) -> NDArray[np.int64]:
-    """Indices of the first row of every distinct (window, label) pair, in order (see
-    `lvadcore.windows.copy_groups`)."""
-    _, first = np.unique(copy_groups(x, y), return_index=True)
-    return np.sort(first).astype(np.int64)
-
-
 @torch.no_grad()
 def recalibrate_batch_norm(
     model: PreloadCnn, x: torch.Tensor | NDArray[np.float32], batches: int, batch_size: int, seed: int = 0
@@ -716,9 +732,15 @@ class CvResult:
     fold_metrics: list[dict[str, float]]
     fold_seconds: list[float]
     config: dict[str, Any] = dataclasses.field(default_factory=dict)
+    #: The 1-based number of each fold of `fold_metrics` (empty: 1, 2, ... in order).
+    fold_numbers: list[int] = dataclasses.field(default_factory=list)
+
+    def numbers(self) -> list[int]:
+        """The 1-based fold number of each entry of `fold_metrics`."""
+        return self.fold_numbers or list(range(1, len(self.fold_metrics) + 1))
 
     def table(self) -> Any:
-        return table({str(i + 1): m for i, m in enumerate(self.fold_metrics)})
+        return table({str(n): m for n, m in zip(self.numbers(), self.fold_metrics, strict=True)})
 
     def average(self) -> dict[str, float]:
         keys = self.fold_metrics[0].keys()
@@ -734,6 +756,7 @@ class CvResult:
             "folds": self.folds,
             "fold_metrics": self.fold_metrics,
             "fold_seconds": self.fold_seconds,
+            "fold_numbers": self.numbers(),
             "average": self.average(),
             "pooled": self.pooled(),
             "config": self.config,
@@ -752,8 +775,14 @@ def cross_validate(
     max_folds: int | None = None,
     resume_dir: str | Path | None = None,
     workers: int = 1,
+    only_folds: Sequence[int] | None = None,
 ) -> CvResult:
     """k-fold cross-validation; `max_folds` stops after that many folds (for quick looks).
+
+    `only_folds` (1-based fold numbers, instead of `max_folds`) trains just those folds of the same
+    split, e.g. to share one CV between machines: runs with disjoint fold sets into copies of one
+    `resume_dir`, whose fold files then merge into a directory from which a run of all folds loads
+    every fold and trains none. `fold_numbers` of the result says which folds its metrics are.
 
     With `resume_dir`, each finished fold's out-of-fold predictions (`fold_<i>.npz`) and its
     exported model (`fold_<i>.safetensors`, the format `lvadcore.export.save` writes, with the key in
@@ -769,6 +798,7 @@ def cross_validate(
     count. `on_fold` is then called as folds finish, which may be out of order."""
     cfg = config or TrainConfig()
     _check_workers(workers, 1)
+    chosen = chosen_folds(folds, max_folds, only_folds)
     splits = make_folds(windows, mode, folds, cfg.seed)
     rdir = Path(resume_dir) if resume_dir is not None else None
     key = _cv_key(windows, mode, folds, model_config, cfg) if rdir is not None else ""
@@ -778,7 +808,7 @@ def cross_validate(
     predicted = np.full(len(windows), np.nan)
     metrics: list[dict[str, float]] = []
     seconds: list[float] = []
-    todo = splits[: max_folds or folds]
+    todo = {i: splits[i] for i in chosen}
     outer = None
     if progress:
         from tqdm.auto import tqdm
@@ -799,7 +829,7 @@ def cross_validate(
             outer.set_postfix(rmse=f"{m['rmse']:.3f}", r=f"{m['r']:.3f}")
 
     pending = []
-    for i, (_, va) in enumerate(todo):
+    for i, (_, va) in todo.items():
         saved = _load_fold(rdir, i, key, va) if rdir is not None else None
         if saved is not None:
             finish(i, *saved, trained=False)
@@ -807,19 +837,21 @@ def cross_validate(
             pending.append(i)
     try:
         if workers > 1 and len(pending) > 1:
-            _train_folds_parallel(windows, todo, pending, model_config, cfg, workers, finish, rdir, key)
+            _train_folds_parallel(
+                windows, todo, pending, model_config, cfg, workers, finish, rdir, key, folds
+            )
         else:
             for i in pending:
                 tr, va = todo[i]
                 res = fit(
                     windows.x[tr], windows.y[tr], model_config, cfg, progress=progress, desc=f"fold {i + 1}"
                 )
-                est = _predict_fold(res.model, windows.x[va], _fold_model(rdir, i, key, len(todo)))
+                est = _predict_fold(res.model, windows.x[va], _fold_model(rdir, i, key, folds))
                 finish(i, est, res.seconds, trained=True)
     finally:
         if outer is not None:
             outer.close()
-    for i, (_, va) in enumerate(todo):
+    for i, (_, va) in todo.items():
         est, secs, m = done[i]
         predicted[va], fold_of[va] = est, i
         metrics.append(m)
@@ -833,7 +865,33 @@ def cross_validate(
         fold_metrics=metrics,
         fold_seconds=seconds,
         config={"train": dataclasses.asdict(cfg), "model": (model_config or CnnConfig()).to_dict()},
+        fold_numbers=[i + 1 for i in chosen],
     )
+
+
+def chosen_folds(folds: int, max_folds: int | None, only_folds: Sequence[int] | None) -> list[int]:
+    """The 0-based indices of the folds a `cross_validate` call trains, in order; an
+    `InvalidValueError` for an `only_folds` out of 1-`folds`, repeated, empty or given with
+    `max_folds`."""
+    if only_folds is None:
+        return list(range(min(max_folds or folds, folds)))
+    allowed = f"distinct integers 1-{folds}, without max_folds"
+    if (
+        max_folds is not None
+        or not only_folds
+        or any(
+            isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= folds
+            for n in only_folds
+        )
+        or len(set(only_folds)) != len(only_folds)
+    ):
+        raise InvalidValueError(
+            f"invalid value for 'only_folds': {list(only_folds)!r} (allowed: {allowed})",
+            field="only_folds",
+            value=repr(list(only_folds)),
+            allowed=allowed,
+        )
+    return sorted(int(n) - 1 for n in only_folds)
 
 
 def _check_workers(value: object, lo: int) -> None:
@@ -874,7 +932,7 @@ def _mapped_windows(x: NDArray[np.float32], prefix: str) -> Iterator[str]:
 
 def _train_folds_parallel(
     windows: Windows,
-    todo: list[tuple[NDArray[np.int64], NDArray[np.int64]]],
+    todo: dict[int, tuple[NDArray[np.int64], NDArray[np.int64]]],
     pending: list[int],
     model_config: CnnConfig | None,
     cfg: TrainConfig,
@@ -882,8 +940,9 @@ def _train_folds_parallel(
     finish: Callable[[int, NDArray[np.float64], float, bool], None],
     rdir: Path | None = None,
     key: str = "",
+    folds: int = 0,
 ) -> None:
-    """Train the `pending` folds in `workers` spawned processes; the windows reach them as one
+    """Train the `pending` folds (of `folds`) in `workers` spawned processes; the windows reach them as one
     memory-mapped .npy file (no copy per task). A fold that fails stops the run after the folds
     already running have finished and been saved. An interruption of this process (Ctrl-C, or
     SIGTERM under the CLI, see `cli.exit_on_sigterm`) terminates the workers at once and removes the
@@ -902,7 +961,7 @@ def _train_folds_parallel(
                     todo[i][1],
                     model_config,
                     cfg,
-                    _fold_model(rdir, i, key, len(todo)),
+                    _fold_model(rdir, i, key, folds),
                 ): i
                 for i in pending
             }
@@ -989,9 +1048,9 @@ def fold_model_paths(resume_dir: str | Path, folds: int) -> list[Path]:
 
 
 #: TrainConfig fields added after resumable CV runs were first written; left out of the key at 0/False.
-_LATER = ("dedupe", "ema", "offset_sd", "gain_sd", "noise_uniform", "weight_decay")
+_LATER = ("dedupe", "ema", "offset_sd", "gain_sd", "noise_uniform", "weight_decay", "recalibrate_output")
 #: The same for the final fits' keys (`_final_key`), first written later.
-_SEED_LATER = ("offset_sd", "gain_sd", "noise_uniform", "weight_decay")
+_SEED_LATER = ("offset_sd", "gain_sd", "noise_uniform", "weight_decay", "recalibrate_output")
 
 
 def _train_settings(cfg: TrainConfig, later: tuple[str, ...]) -> dict[str, Any]:
@@ -1081,6 +1140,7 @@ __all__ = [
     "TrainConfig",
     "bf16_hardware",
     "check_teacher_weight",
+    "chosen_folds",
     "cross_validate",
     "fit",
     "fit_seeds",
@@ -1088,6 +1148,7 @@ __all__ = [
     "fold_workers",
     "make_folds",
     "predict",
+    "recalibrate_output",
     "resolved_engine",
     "seed_model_path",
     "state_digest",

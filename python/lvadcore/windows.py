@@ -186,6 +186,13 @@ def copy_groups(x: NDArray[np.float32], y: NDArray[np.float32]) -> NDArray[np.in
     return out
 
 
+def distinct_rows(x: NDArray[np.float32], y: NDArray[np.float32]) -> NDArray[np.int64]:
+    """Indices of the first row of every distinct (window, label) pair, in order (see
+    `copy_groups`)."""
+    _, first = np.unique(copy_groups(x, y), return_index=True)
+    return np.sort(first).astype(np.int64)
+
+
 def extract(
     q_p: NDArray[np.floating[Any]],
     t_onset: NDArray[np.floating[Any]],
@@ -479,6 +486,8 @@ __all__ = [
     "WindowDataset",
     "WindowSettings",
     "Windows",
+    "copy_groups",
+    "distinct_rows",
     "extract",
     "from_run",
     "from_sim_output",

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from lvadcore.errors import InvalidValueError
+from lvadcore.errors import FormatError, InvalidValueError
 from lvadcore.patient import Patient
 
 
@@ -95,3 +95,18 @@ def patient_from_args(args: argparse.Namespace) -> Patient:
     if args.preset is not None:
         patient = Patient(args.preset, patient.overrides)
     return patient.with_overrides(**parse_set(args.overrides))
+
+
+def cohort_seeds(data: list[str]) -> list[int]:
+    """The cohort seed each cohort directory's manifest records (those that record one)."""
+    from lvadcore.dataset import Dataset
+
+    seeds = []
+    for d in data:
+        try:
+            seed = Dataset(d).manifest["config"]["cohort"]["seed"]
+        except (FormatError, KeyError, TypeError):
+            continue
+        if isinstance(seed, int) and not isinstance(seed, bool):
+            seeds.append(seed)
+    return seeds

@@ -12,7 +12,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from lvadcore.errors import FormatError, InvalidValueError
+from lvadcore.commands._common import cohort_seeds
+from lvadcore.errors import InvalidValueError
 from lvadcore.reproduce_config import DEFAULT_WEIGHT_DECAY
 
 NAME = "train"
@@ -36,6 +37,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--folds", type=int, default=10, help="number of folds (10)")
     parser.add_argument("--max-folds", type=int, default=None, metavar="N", help="stop after N folds")
+    parser.add_argument(
+        "--only-folds",
+        type=_fold_list,
+        default=None,
+        metavar="LIST",
+        help="train only these folds of the split, e.g. 7-10 or 1,3,5 (with --resume: machines that "
+        "each run other folds into copies of OUT fill OUT/folds together; a run of all folds over the "
+        "merged OUT/folds then trains none)",
+    )
     parser.add_argument(
         "--resume",
         action="store_true",
@@ -100,6 +110,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="W",
         help="decoupled weight decay (AdamW) of the convolution and linear weights, 0 to 10 "
         f"(default {DEFAULT_WEIGHT_DECAY:g}; 0: off, plain Adam, the paper's)",
+    )
+    parser.add_argument(
+        "--recalibrate-output",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="after training, refit the output as a + b x estimate on the training windows (least "
+        "squares; undoes weight decay's pull toward the label mean at no cost per beat; default off)",
     )
     parser.add_argument(
         "--lowpass",
@@ -203,19 +220,21 @@ def _seed_list(text: str) -> list[int]:
     return seeds
 
 
-def _cohort_seeds(data: list[str]) -> list[int]:
-    """The cohort seed each training directory's manifest records (those that record one)."""
-    from lvadcore.dataset import Dataset
-
-    seeds = []
-    for d in data:
-        try:
-            seed = Dataset(d).manifest["config"]["cohort"]["seed"]
-        except (FormatError, KeyError, TypeError):
-            continue
-        if isinstance(seed, int) and not isinstance(seed, bool):
-            seeds.append(seed)
-    return seeds
+def _fold_list(text: str) -> list[int]:
+    """argparse type of --only-folds: fold numbers and ranges separated by commas (7-10, 1,3,5)."""
+    numbers: list[int] = []
+    try:
+        for part in text.split(","):
+            lo, sep, hi = part.partition("-")
+            numbers += list(range(int(lo), int(hi) + 1)) if sep else [int(lo)]
+    except ValueError:
+        numbers = []
+    if not numbers or len(set(numbers)) != len(numbers):
+        raise argparse.ArgumentTypeError(
+            f"invalid value for 'only_folds': {text!r} (allowed: distinct fold numbers or ranges "
+            "separated by commas, e.g. 7-10 or 1,3,5)"
+        )
+    return numbers
 
 
 def _names(data: object) -> list[str]:
@@ -257,11 +276,12 @@ def run(args: argparse.Namespace) -> int:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch loads (see lvadcore.model)
     try:
         from lvadcore import export
-        from lvadcore.metrics import agreement, table
+        from lvadcore.metrics import agreement
         from lvadcore.model import CnnConfig
         from lvadcore.train import (
             TrainConfig,
             check_teacher_weight,
+            chosen_folds,
             cross_validate,
             fit,
             fit_seeds,
@@ -288,6 +308,17 @@ def run(args: argparse.Namespace) -> int:
             value="set",
             allowed="with --cv random|patient",
         )
+    if args.only_folds is not None:
+        if args.cv == "none" or args.ensemble:
+            raise InvalidValueError(
+                f"invalid value for 'only_folds': {args.only_folds!r} with "
+                f"{'--ensemble' if args.ensemble else '--cv none'} (allowed: with --cv random or "
+                "patient and without --ensemble, which needs every fold)",
+                field="only_folds",
+                value=repr(args.only_folds),
+                allowed="with --cv random|patient, without --ensemble",
+            )
+        chosen_folds(args.folds, args.max_folds, args.only_folds)
     if args.teacher is not None and args.cv != "none":
         raise InvalidValueError(
             f"invalid value for 'teacher': {args.teacher!r} with --cv {args.cv} (allowed: with --cv none; "
@@ -336,6 +367,7 @@ def run(args: argparse.Namespace) -> int:
         dedupe=args.dedupe,
         ema=args.ema,
         weight_decay=args.weight_decay,
+        recalibrate_output=args.recalibrate_output,
     )
     # Checked before writing; None keeps the paper's network (and the resume keys of earlier runs).
     net = CnnConfig(lowpass=args.lowpass).widened(args.width) if args.lowpass or args.width != 1 else None
@@ -363,7 +395,7 @@ def run(args: argparse.Namespace) -> int:
         "seed": args.seed,
         # The training cohorts' seeds, so that `lvadcore evaluate` refuses them as test seeds even
         # where the data directories are absent (the shipped model).
-        "cohort_seeds": _cohort_seeds(args.data),
+        "cohort_seeds": cohort_seeds(args.data),
         "data": str(Path(args.data[0]).resolve())
         if len(args.data) == 1
         else [str(Path(d).resolve()) for d in args.data],
@@ -428,6 +460,7 @@ def run(args: argparse.Namespace) -> int:
             progress=not args.no_progress,
             on_fold=on_fold,
             max_folds=args.max_folds,
+            only_folds=args.only_folds,
             resume_dir=out / "folds" if args.resume or args.ensemble else None,
         )
         if args.ensemble:
@@ -438,7 +471,7 @@ def run(args: argparse.Namespace) -> int:
                 fold_model_paths(out / "folds", n), out / "ensemble.safetensors", train_info=info
             )
             log.info("ensemble of %d fold models: %s sha256 %s", n, out / "ensemble.safetensors", digest)
-        df = table({str(i + 1): m for i, m in enumerate(res.fold_metrics)})
+        df = res.table()
         df.to_csv(out / f"{prefix}_table3.csv", float_format="%.4f")
         summary = res.to_dict()
         (out / f"{prefix}_folds.json").write_text(json.dumps({**summary, "folds_done": done}, indent=1))
@@ -465,7 +498,13 @@ def run(args: argparse.Namespace) -> int:
             float(np.mean(res.fold_seconds)),
         )
         print(df.to_string(float_format=lambda v: f"{v:.3f}"))
-        info["cv"] = {"mode": args.cv, "folds": args.folds, "average": avg, "per_fold": res.fold_metrics}
+        info["cv"] = {
+            "mode": args.cv,
+            "folds": args.folds,
+            "fold_numbers": res.numbers(),
+            "average": avg,
+            "per_fold": res.fold_metrics,
+        }
     if not args.no_final and len(final_seeds) > 1:
         log.info("final model: %d seeds (%s), %d at a time", len(final_seeds), args.final_seeds, seed_workers)
         members = fit_seeds(
