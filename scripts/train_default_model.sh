@@ -15,6 +15,10 @@
 # ensemble (the mean of the two estimates). With the same thread count, torch version and CPU type
 # each member is reproduced bit for bit; its metadata carries its checksum, seed, settings and
 # training-set fit, and the ensemble's the training cohorts' seeds (checked by lvadcore evaluate).
+# Recalibration: `lvadcore recalibrate` refits the ensemble's output as a + b x estimate on the same
+# 300 patients' distinct windows (least squares; it takes out the weight decay's pull toward the
+# label mean, 2026-12-23: a = -0.415 mmHg, b = 1.038) and folds it into both members' output
+# normalisation; the weights are unchanged.
 # PRECISION=bf16 trains with bf16 autocast instead (faster on CPUs with AVX-512 BF16 or AMX, slower
 # without; other weights), WEIGHT_DECAY=0 with plain Adam (the model shipped until 2026-12-22).
 # Calibration: split-conformal 90 % intervals on out/test-30 (30 patients, seed 1001, disjoint from
@@ -45,7 +49,10 @@ fi
 "$LVADCORE" train --data "$DATA_A" "$DATA_B" --cv none --final-seeds 0,1 --workers 2 --threads 2 \
   --iterations 2000 --precision "$PRECISION" --weight-decay "$WEIGHT_DECAY" --resume --no-progress \
   --out "$OUT"
-cp "$OUT/model.safetensors" python/lvadcore/data/default_cnn.safetensors
+rm -f "$OUT/model.recalibrated.safetensors"
+"$LVADCORE" recalibrate --model "$OUT/model.safetensors" --data "$DATA_A" "$DATA_B" \
+  --out "$OUT/model.recalibrated.safetensors"
+cp "$OUT/model.recalibrated.safetensors" python/lvadcore/data/default_cnn.safetensors
 "$LVADCORE" conformal --model python/lvadcore/data/default_cnn.safetensors --data "$TEST" --alpha 0.1 \
   --out "$OUT/conformal" --save python/lvadcore/data/default_cnn.conformal.json
 ls -l python/lvadcore/data/default_cnn.safetensors python/lvadcore/data/default_cnn.conformal.json
