@@ -556,7 +556,8 @@ def test_recalibrated_output_is_the_least_squares_map_of_the_same_network(cohort
 
     cfg = replace(QUICK, iterations=120, weight_decay=3.0)
     plain = fit(cohort.x, cohort.y, config=cfg).model
-    refit = fit(cohort.x, cohort.y, config=replace(cfg, recalibrate_output=True)).model
+    res = fit(cohort.x, cohort.y, config=replace(cfg, recalibrate_output=True))
+    refit = res.model
     ours, theirs = refit.state_dict(), plain.state_dict()
     changed = {k for k in ours if not torch.equal(ours[k], theirs[k])}
     assert changed == {"output_mean", "output_std"}
@@ -567,12 +568,18 @@ def test_recalibrated_output_is_the_least_squares_map_of_the_same_network(cohort
     first = fit_affine(raw, cohort.y)
     np.testing.assert_allclose(est, first.apply(raw), atol=2e-4)
     assert first.slope > 1.0  # weight decay pulled the estimates toward the label mean
+    assert res.recalibration is not None and res.recalibration["slope"] == pytest.approx(
+        first.slope, abs=1e-4
+    )
+    assert res.recalibration["data"] == ["training windows"] and res.recalibration["n"] == len(cohort.y)
 
 
 def test_cv_recalibration_script_is_the_cv_with_recalibrated_output(cohort: Windows, tmp_path: Path) -> None:
     """scripts/cv_recalibration.py, from the folds of a CV without recalibration, gives the out-of-fold
     estimates of the same CV trained with recalibrate_output (the weights are the same)."""
     import importlib.util
+
+    from lvadcore.recalibration import recalibration_history
 
     path = Path(__file__).resolve().parents[1] / "scripts" / "cv_recalibration.py"
     spec = importlib.util.spec_from_file_location("cv_recalibration", path)
@@ -584,12 +591,20 @@ def test_cv_recalibration_script_is_the_cv_with_recalibrated_output(cohort: Wind
     rows = script.recalibrated_folds(cohort, tmp_path)
     assert [r["fold"] for r in rows] == [2, 3]
     refit = cross_validate(
-        cohort, "patient", folds=4, config=replace(cfg, recalibrate_output=True), only_folds=[2, 3]
+        cohort,
+        "patient",
+        folds=4,
+        config=replace(cfg, recalibrate_output=True),
+        only_folds=[2, 3],
+        resume_dir=tmp_path / "refit",
     )
     for r, m in zip(rows, refit.fold_metrics, strict=True):
         np.testing.assert_allclose(r["estimate"], refit.predicted[r["va"]], atol=2e-3)
         assert r["after"]["rmse"] == pytest.approx(m["rmse"], abs=1e-3)
         assert r["slope"] > 1.0 and r["training"]["after"]["rmse"] <= r["training"]["before"]["rmse"]
+        # The fold file trained with the map records it (the slope the script refits from the plain one).
+        [entry] = recalibration_history(tmp_path / "refit" / f"fold_{r['fold']}.safetensors")
+        assert entry["slope"] == pytest.approx(r["slope"], abs=1e-3)
 
 
 def test_cv_split_between_machines_merges_into_the_whole(

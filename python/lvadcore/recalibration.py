@@ -60,6 +60,18 @@ class Recalibration:
     def apply(self, estimate: ArrayLike) -> NDArray[np.float64]:
         return self.intercept + self.slope * np.asarray(estimate, dtype=np.float64)
 
+    def entry(self, data: Sequence[str] = (), cohort_seeds: Sequence[int] = ()) -> dict[str, Any]:
+        """The record of this fit a file's train_info keeps under "recalibration" (a list)."""
+        return {
+            "intercept": self.intercept,
+            "slope": self.slope,
+            "n": self.n,
+            "data": list(data),
+            "cohort_seeds": [int(s) for s in cohort_seeds],
+            "before": self.before,
+            "after": self.after,
+        }
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "intercept": self.intercept,
@@ -203,10 +215,8 @@ def _record(
         info = {}
     if not isinstance(info, dict):
         info = {}
-    entry = {"intercept": fit.intercept, "slope": fit.slope, "n": fit.n, "data": list(data)}
-    entry |= {"cohort_seeds": list(cohort_seeds), "before": fit.before, "after": fit.after}
     history = info.get("recalibration")
-    info["recalibration"] = [*(history if isinstance(history, list) else []), entry]
+    info["recalibration"] = [*(history if isinstance(history, list) else []), fit.entry(data, cohort_seeds)]
     named = info.get("data")
     dirs = [named] if isinstance(named, str) else named if isinstance(named, list) else []
     dirs += [d for d in data if d not in dirs]

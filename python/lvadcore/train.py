@@ -236,6 +236,9 @@ class FitResult:
     model: PreloadCnn
     losses: NDArray[np.float64]  # training loss per iteration (normalised units)
     seconds: float
+    # With `recalibrate_output`: the map's record for the exported file's train_info
+    # (`Recalibration.entry`, data "training windows"); None without it.
+    recalibration: dict[str, Any] | None = None
 
 
 def _deterministic(cfg: TrainConfig) -> None:
@@ -378,9 +381,13 @@ def fit(
     if cfg.bn_recalibrate > 0:
         recalibrate_batch_norm(model, xs, cfg.bn_recalibrate, batch, cfg.seed)
     model.eval()
-    if cfg.recalibrate_output:
-        recalibrate_output(model, x, y)
-    return FitResult(model, losses, time.perf_counter() - t0)
+    recal = recalibrate_output(model, x, y).entry(["training windows"]) if cfg.recalibrate_output else None
+    return FitResult(model, losses, time.perf_counter() - t0, recal)
+
+
+def recorded(train_info: dict[str, Any], res: FitResult) -> dict[str, Any]:
+    """`train_info` with the fit's output recalibration, if it had one, under "recalibration"."""
+    return train_info if res.recalibration is None else {**train_info, "recalibration": [res.recalibration]}
 
 
 def recalibrate_output(model: PreloadCnn, x: NDArray[np.float32], y: NDArray[np.float32]) -> Recalibration:
@@ -506,7 +513,9 @@ def _seed_fit(
 
     res = fit(x, y, model_config, cfg, progress=progress, desc=f"seed {cfg.seed}")
     m = agreement(predict(res.model, x, engine="rust"), y)
-    export.save(res.model, path, train_info={**info, "final_seconds": res.seconds, "final_fit": m})
+    export.save(
+        res.model, path, train_info=recorded({**info, "final_seconds": res.seconds, "final_fit": m}, res)
+    )
     return res.seconds, m
 
 
@@ -846,7 +855,9 @@ def cross_validate(
                 res = fit(
                     windows.x[tr], windows.y[tr], model_config, cfg, progress=progress, desc=f"fold {i + 1}"
                 )
-                est = _predict_fold(res.model, windows.x[va], _fold_model(rdir, i, key, folds))
+                est = _predict_fold(
+                    res.model, windows.x[va], _recorded_save(_fold_model(rdir, i, key, folds), res)
+                )
                 finish(i, est, res.seconds, trained=True)
     finally:
         if outer is not None:
@@ -999,7 +1010,7 @@ def _fold_task(
     """One fold in a worker process: fit on `tr`, predict `va` (the same as the serial loop)."""
     x = np.load(xpath, mmap_mode="r")
     res = fit(np.asarray(x[tr]), y[tr], model_config, cfg)
-    return _predict_fold(res.model, np.asarray(x[va]), save), res.seconds
+    return _predict_fold(res.model, np.asarray(x[va]), _recorded_save(save, res)), res.seconds
 
 
 def _fold_model(rdir: Path | None, i: int, key: str, folds: int) -> tuple[Path, dict[str, Any]] | None:
@@ -1007,6 +1018,12 @@ def _fold_model(rdir: Path | None, i: int, key: str, folds: int) -> tuple[Path, 
     if rdir is None:
         return None
     return _fold_model_path(rdir, i), {"cv_key": key, "fold": i + 1, "folds": folds}
+
+
+def _recorded_save(
+    save: tuple[Path, dict[str, Any]] | None, res: FitResult
+) -> tuple[Path, dict[str, Any]] | None:
+    return None if save is None else (save[0], recorded(save[1], res))
 
 
 def _predict_fold(
@@ -1149,6 +1166,7 @@ __all__ = [
     "make_folds",
     "predict",
     "recalibrate_output",
+    "recorded",
     "resolved_engine",
     "seed_model_path",
     "state_digest",

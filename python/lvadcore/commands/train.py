@@ -287,6 +287,7 @@ def run(args: argparse.Namespace) -> int:
             fit_seeds,
             fold_workers,
             predict,
+            recorded,
         )
     except ImportError as e:
         raise InvalidValueError(
@@ -540,7 +541,7 @@ def run(args: argparse.Namespace) -> int:
         fit_metrics = agreement(predict(res_final.model, windows.x, engine="rust"), windows.y)
         info["final_fit"] = fit_metrics
         info["final_seconds"] = res_final.seconds
-        digest = export.save(res_final.model, out / "model.safetensors", train_info=info)
+        digest = export.save(res_final.model, out / "model.safetensors", train_info=recorded(info, res_final))
         log.info(
             "final model (%.0f s, training-set RMSE %.3f): %s sha256 %s",
             res_final.seconds,
