@@ -58,7 +58,7 @@ def test_report_and_results(study: tuple[Path, dict[str, dict[str, Any]]]) -> No
         assert title in md and title in page
     assert "| Average |" in md and "All scenarios" in md
     # The introduction names the optimiser the run used (the default decays the weights).
-    assert "8 AdamW (decoupled weight decay 3) iterations at batch 64" in md
+    assert "8 AdamW (decoupled weight decay 3) iterations at batch 64. Unseen" in md  # no recalibration
     # Self-contained: every image is a data URI, and there are the expected figures.
     srcs = re.findall(r'src="([^"]*)"', page)
     assert len(srcs) >= 7 and all(s.startswith("data:image/png;base64,") for s in srcs)
@@ -475,3 +475,17 @@ def test_network_width_scales_the_convolutions(tmp_path: Path) -> None:
     wide = reproduce.network(load(path))
     assert [c.filters for c in wide.convs] == [2 * c.filters for c in CnnConfig().convs]
     assert wide.fc == CnnConfig().fc
+
+
+def test_report_intro_names_the_output_recalibration() -> None:
+    from lvadcore import reproduce_config, reproduce_report
+
+    cfg = reproduce_config.defaults()
+    t3 = {"mode": "random", "folds": [{}, {}, {}], "windows": 100}
+    assert "recalibrated" not in reproduce_report._intro(cfg, t3)
+    cfg["training"]["recalibrate_output"] = True
+    intro = reproduce_report._intro(cfg, t3)
+    batch = cfg["training"]["batch_size"]
+    assert (
+        f"iterations at batch {batch}, each network's output recalibrated on its training windows." in intro
+    )

@@ -334,13 +334,15 @@ def _intro(cfg: Any, t3: dict[str, Any]) -> str:
     tc, te, tr = cfg["train_cohort"], cfg["test_cohort"], cfg["training"]
     wd = float(tr["weight_decay"])
     optimiser = f"AdamW (decoupled weight decay {wd:g})" if wd > 0 else "Adam"
+    recal = ", each network's output recalibrated on its training windows" if tr["recalibrate_output"] else ""
     return (
         f"Training cohort: {tc['patients']} patients x {len(tc['scenarios'])} scenarios x "
         f"{len(tc['speeds'])} speeds (seed {tc['seed']}). CNN: {t3['mode']} {len(t3['folds'])}-fold "
         f"cross-validation on {t3['windows']} windows, {tr['iterations']} {optimiser} iterations at "
-        f"batch {tr['batch_size']}. Unseen test cohort: {te['patients']} patients x {len(te['scenarios'])} "
-        f"scenarios (seed {te['seed']}). Each cell reads ours (paper, ours - paper). The paper's study "
-        "is 100 x 6 x 4 training runs and 30 x 6 test patients; a smaller study is not expected to match it."
+        f"batch {tr['batch_size']}{recal}. Unseen test cohort: {te['patients']} patients x "
+        f"{len(te['scenarios'])} scenarios (seed {te['seed']}). Each cell reads ours (paper, ours - "
+        "paper). The paper's study is 100 x 6 x 4 training runs and 30 x 6 test patients; a smaller "
+        "study is not expected to match it."
     )
 
 
