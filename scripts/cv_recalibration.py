@@ -7,8 +7,10 @@ they are, so this is the CV that training with `--recalibrate-output` would give
 1e-4 mmHg between torch and the Rust engine).
 
     python scripts/cv_recalibration.py --data DIR [DIR ...] --cv-dir OUT [--all-windows] [--json FILE]
+                                       [--ensemble-out FILE]
 
-OUT is the `--out` of the `lvadcore train` run, `--data` its cohorts (the same order). Prints per
+OUT is the `--out` of the `lvadcore train` run, `--data` its cohorts (the same order); for a
+`lvadcore reproduce` run DIR, `--cv-dir DIR/cv --data DIR/train_data`. Prints per
 fold the slope and intercept and the fold's RMSE and R before and after, and the fold averages.
 """
 
@@ -17,14 +19,16 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from lvadcore.export import load_rust
+from lvadcore.commands._common import cohort_seeds
+from lvadcore.export import load_rust, save_ensemble
 from lvadcore.metrics import agreement
-from lvadcore.recalibration import fit_affine
+from lvadcore.recalibration import check_out, fit_affine, recalibrate
 from lvadcore.windows import Windows, distinct_rows, load_cohorts
 
 
@@ -45,17 +49,24 @@ def fold_rows(folds_dir: Path, n: int) -> list[tuple[int, dict[str, Any]]]:
     return found
 
 
-def recalibrated_folds(w: Windows, folds_dir: Path, distinct: bool = True) -> list[dict[str, Any]]:
+def recalibrated_folds(
+    w: Windows, folds_dir: Path, distinct: bool = True, write_dir: Path | None = None
+) -> list[dict[str, Any]]:
     """Per kept fold: the map fitted on its training windows (the distinct ones, as a CV with
     `dedupe` trained on; every one with `distinct` False), and its out-of-fold agreement and
-    estimates before and after the map."""
+    estimates before and after the map. With `write_dir`, each fold's recalibrated file is written
+    there (`fold_<i>.safetensors`, `lvadcore.recalibration.recalibrate`), its path under "path"."""
     rows = []
     for number, f in fold_rows(folds_dir, len(w)):
         train = np.ones(len(w), bool)
         train[f["va"]] = False
         tr = np.flatnonzero(train)
         keep = tr[distinct_rows(w.x[tr], w.y[tr])] if distinct else tr
-        fit = fit_affine(load_rust(f["model"]).predict(w.x[keep]), w.y[keep])
+        if write_dir is not None:
+            path = write_dir / f"fold_{number}.safetensors"
+            fit = recalibrate(f["model"], w.x[keep], w.y[keep], path)
+        else:
+            path, fit = None, fit_affine(load_rust(f["model"]).predict(w.x[keep]), w.y[keep])
         y, est = w.y[f["va"]], fit.apply(f["est"])
         rows.append(
             {
@@ -67,6 +78,7 @@ def recalibrated_folds(w: Windows, folds_dir: Path, distinct: bool = True) -> li
                 "after": agreement(est, y),
                 "va": f["va"],
                 "estimate": est,
+                "path": path,
             }
         )
     return rows
@@ -78,8 +90,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cv-dir", required=True, metavar="OUT", help="the lvadcore train --out with folds/")
     ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     ap.add_argument("--all-windows", action="store_true", help="for a CV trained with --no-dedupe")
+    ap.add_argument(
+        "--ensemble-out",
+        metavar="FILE",
+        help="also write the mean of the recalibrated fold networks as one file (like --ensemble's), "
+        "for lvadcore evaluate",
+    )
     args = ap.parse_args(argv)
-    rows = recalibrated_folds(load_cohorts(args.data), Path(args.cv_dir) / "folds", not args.all_windows)
+    folds_dir = Path(args.cv_dir) / "folds"
+    if args.ensemble_out:
+        check_out(args.ensemble_out)
+        with tempfile.TemporaryDirectory(prefix="lvadcore-recal-") as tmp:
+            rows = recalibrated_folds(load_cohorts(args.data), folds_dir, not args.all_windows, Path(tmp))
+            if rows:
+                info = {"data": args.data, "cohort_seeds": cohort_seeds(args.data)}
+                save_ensemble([r["path"] for r in rows], args.ensemble_out, train_info=info)
+                print(f"ensemble of the {len(rows)} recalibrated fold networks: {args.ensemble_out}")
+    else:
+        rows = recalibrated_folds(load_cohorts(args.data), folds_dir, not args.all_windows)
     if not rows:
         print(f"no fold with its model in {args.cv_dir}/folds", file=sys.stderr)
         return 2
@@ -99,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{r_mean['before']:.4f} -> {r_mean['after']:.4f}; lower in {better} of {len(rows)} folds"
     )
     if args.json:
-        kept = [{k: v for k, v in r.items() if k not in ("va", "estimate")} for r in rows]
+        kept = [{k: v for k, v in r.items() if k not in ("va", "estimate", "path")} for r in rows]
         doc = {"folds": kept, "mean_rmse": mean, "mean_r": r_mean, "better": better}
         Path(args.json).write_text(json.dumps(doc, indent=1))
     return 0

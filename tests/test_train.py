@@ -579,6 +579,7 @@ def test_cv_recalibration_script_is_the_cv_with_recalibrated_output(cohort: Wind
     estimates of the same CV trained with recalibrate_output (the weights are the same)."""
     import importlib.util
 
+    from lvadcore.export import load_rust
     from lvadcore.recalibration import recalibration_history
 
     path = Path(__file__).resolve().parents[1] / "scripts" / "cv_recalibration.py"
@@ -588,8 +589,10 @@ def test_cv_recalibration_script_is_the_cv_with_recalibrated_output(cohort: Wind
     spec.loader.exec_module(script)
     cfg = replace(QUICK, iterations=100, weight_decay=3.0, threads=1, dedupe=True)
     cross_validate(cohort, "patient", folds=4, config=cfg, only_folds=[2, 3], resume_dir=tmp_path)
-    rows = script.recalibrated_folds(cohort, tmp_path)
+    rows = script.recalibrated_folds(cohort, tmp_path, write_dir=tmp_path / "written")
     assert [r["fold"] for r in rows] == [2, 3]
+    for r in rows:  # the recalibrated fold files estimate what the rows say
+        np.testing.assert_allclose(load_rust(r["path"]).predict(cohort.x[r["va"]]), r["estimate"], atol=1e-6)
     refit = cross_validate(
         cohort,
         "patient",
