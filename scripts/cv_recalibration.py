@@ -10,7 +10,7 @@ they are, so this is the CV that training with `--recalibrate-output` would give
                                        [--ensemble-out FILE]
 
 OUT is the `--out` of the `lvadcore train` run, `--data` its cohorts (the same order); for a
-`lvadcore reproduce` run DIR, `--cv-dir DIR/cv --data DIR/train_data`. Prints per
+`lvadcore reproduce` run DIR, `--cv-dir DIR/cv --data DIR/train_data/data`. Prints per
 fold the slope and intercept and the fold's RMSE and R before and after, and the fold averages.
 """
 
