@@ -524,14 +524,11 @@ def model_checksum(model: str | Path) -> str:
     import hashlib
 
     from lvadcore.export import read_safetensors
+    from lvadcore.recalibration import history_in
 
     _, meta = read_safetensors(model)
     digest = str(meta.get("checksum", ""))
-    try:
-        info = json.loads(meta.get("train_info", "{}"))
-    except ValueError:
-        info = {}
-    if not (isinstance(info, dict) and info.get("recalibration")):
+    if not history_in(meta):
         return digest
     maps = sorted((k, v) for k, v in meta.items() if k.endswith(("output_mean", "output_std")))
     return f"{digest}+{hashlib.sha256(json.dumps(maps).encode()).hexdigest()[:16]}"

@@ -2,8 +2,9 @@
 
 A network trained with weight decay (AdamW, `lvadcore train --weight-decay`) pulls its output weights
 toward zero, and with them its estimates toward the label mean: it over-reads low preloads and
-under-reads high ones, on the very windows it was trained on (the shipped pair, before this step:
-in-sample slope of the labels on the estimates 1.047, bias -0.9 mmHg at 25-30 mmHg). Refitting the
+under-reads high ones, on the very windows it was trained on (the shipped pair, before this step, on
+its 300 training patients: slope of the labels on the estimates 1.038, bias -0.69 mmHg at 25-30 mmHg
+and -1.31 mmHg above 30 mmHg). Refitting the
 output's scale and offset by least squares (the labels regressed on the file's own estimates) takes
 that shrinkage out at no cost per beat: every network's `output_mean` and `output_std` are rewritten,
 `output_mean' = a + b x output_mean` and `output_std' = b x output_std`, so the ensemble mean and every
@@ -19,8 +20,9 @@ is not written."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -73,14 +75,7 @@ class Recalibration:
         }
 
     def to_dict(self) -> dict[str, Any]:
-        return {
-            "intercept": self.intercept,
-            "slope": self.slope,
-            "n": self.n,
-            "before": self.before,
-            "after": self.after,
-            "bands": self.bands,
-        }
+        return dataclasses.asdict(self)
 
 
 def fit_affine(estimate: ArrayLike, measured: ArrayLike) -> Recalibration:
@@ -199,24 +194,33 @@ def recalibrate(
         mean, std = float(meta[prefix + "output_mean"]), float(meta[prefix + "output_std"])
         meta[prefix + "output_mean"] = repr(fit.intercept + fit.slope * mean)
         meta[prefix + "output_std"] = repr(fit.slope * std)
-    meta["train_info"] = json.dumps(_record(meta.get("train_info", "{}"), fit, data, cohort_seeds))
+    meta["train_info"] = json.dumps(_record(meta, fit, data, cohort_seeds))
     write_safetensors(tensors, meta, target)
     return fit
 
 
-def _record(
-    train_info: str, fit: Recalibration, data: Sequence[str], cohort_seeds: Sequence[int]
-) -> dict[str, Any]:
-    """`train_info` with the fit appended to "recalibration" and the windows' cohorts added to "data"
-    and "cohort_seeds" (see `lvadcore.export.training_cohorts`)."""
+def _train_info(meta: Mapping[str, str]) -> dict[str, Any]:
+    """A CNN file's own train_info (metadata "train_info", JSON); {} when absent or unreadable."""
     try:
-        info = json.loads(train_info)
+        info = json.loads(meta.get("train_info", "{}"))
     except ValueError:
-        info = {}
-    if not isinstance(info, dict):
-        info = {}
-    history = info.get("recalibration")
-    info["recalibration"] = [*(history if isinstance(history, list) else []), fit.entry(data, cohort_seeds)]
+        return {}
+    return info if isinstance(info, dict) else {}
+
+
+def history_in(meta: Mapping[str, str]) -> list[dict[str, Any]]:
+    """The "recalibration" entries of a CNN file's metadata `meta` (empty: never recalibrated)."""
+    history = _train_info(meta).get("recalibration")
+    return [h for h in history if isinstance(h, dict)] if isinstance(history, list) else []
+
+
+def _record(
+    meta: Mapping[str, str], fit: Recalibration, data: Sequence[str], cohort_seeds: Sequence[int]
+) -> dict[str, Any]:
+    """The train_info of `meta` with the fit appended to "recalibration" and the windows' cohorts added
+    to "data" and "cohort_seeds" (see `lvadcore.export.training_cohorts`)."""
+    info = _train_info(meta)
+    info["recalibration"] = [*history_in(meta), fit.entry(data, cohort_seeds)]
     named = info.get("data")
     dirs = [named] if isinstance(named, str) else named if isinstance(named, list) else []
     dirs += [d for d in data if d not in dirs]
@@ -232,13 +236,7 @@ def recalibration_history(model: str | Path) -> list[dict[str, Any]]:
     """The "recalibration" entries a CNN file's train_info records (empty: never recalibrated)."""
     from lvadcore.export import read_safetensors
 
-    _, meta = read_safetensors(model)
-    try:
-        info = json.loads(meta.get("train_info", "{}"))
-    except ValueError:
-        return []
-    history = info.get("recalibration") if isinstance(info, dict) else None
-    return [h for h in history if isinstance(h, dict)] if isinstance(history, list) else []
+    return history_in(read_safetensors(model)[1])
 
 
 __all__ = [
@@ -248,6 +246,7 @@ __all__ = [
     "check_out",
     "check_slope",
     "fit_affine",
+    "history_in",
     "recalibrate",
     "recalibration_history",
 ]

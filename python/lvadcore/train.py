@@ -847,7 +847,7 @@ def cross_validate(
     try:
         if workers > 1 and len(pending) > 1:
             _train_folds_parallel(
-                windows, todo, pending, model_config, cfg, workers, finish, rdir, key, folds
+                windows, todo, pending, model_config, cfg, workers, finish, rdir, key, folds=folds
             )
         else:
             for i in pending:
@@ -951,7 +951,8 @@ def _train_folds_parallel(
     finish: Callable[[int, NDArray[np.float64], float, bool], None],
     rdir: Path | None = None,
     key: str = "",
-    folds: int = 0,
+    *,
+    folds: int,
 ) -> None:
     """Train the `pending` folds (of `folds`) in `workers` spawned processes; the windows reach them as one
     memory-mapped .npy file (no copy per task). A fold that fails stops the run after the folds
