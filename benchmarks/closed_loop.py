@@ -26,7 +26,7 @@ import lvadcore
 from lvadcore import _core
 from lvadcore.control import KERNELS, ControllerConfig
 from lvadcore.errors import LvadError
-from lvadcore.export import DEFAULT_MODEL
+from lvadcore.export import DEFAULT_MODEL, model_identity
 from lvadcore.protocol import Protocol
 from lvadcore.scenarios import table2
 
@@ -112,7 +112,7 @@ def main() -> None:
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs",
         "python": platform.python_version(),
         "model": str(model),
-        "checksum": meta.get("checksum", "?")[:12],
+        "model_identity": model_identity(meta),
         "members": cnn.members,
         "tuned_rpm": tuned,
         "tune_ms": {
@@ -129,7 +129,11 @@ def main() -> None:
         f"lvadcore {info['lvadcore']}, {info['machine']}, python {info['python']}, one core (run_job in this "
         f"thread), load {info['load']:.1f}"
     )
-    print(f"model {model} (checksum {info['checksum']}, {cnn.members} network(s)); tuned speed {tuned:g} rpm")
+    ident = info["model_identity"]
+    print(
+        f"model {model} (identity {ident[:12]}{ident[64:]}, {cnn.members} network(s)); "
+        f"tuned speed {tuned:g} rpm"
+    )
     print(f"speed tuning of one patient (not in the figures below): {info['tune_ms']['median']:.0f} ms")
     print(
         f"{'120 s run':46s}"

@@ -68,6 +68,9 @@ def test_output_files(tiny: Evaluation) -> None:
     assert doc["paper"]["table4"]["all"] == PAPER_TABLE4["all"]
     assert doc["config"]["unseen_check"]["train_seeds"] == [1]
     assert doc["config"]["controllers"]["estimated"]["feedback"] == "cnn"
+    checksum = doc["config"]["model_metadata"]["checksum"]
+    assert doc["config"]["model_identity"] == checksum  # never recalibrated: the weights' checksum
+    assert f"(identity {checksum[:12]})" in (root / "report.md").read_text()
     t4 = pd.read_csv(root / "table4.csv", index_col=0)
     assert t4.loc["all", "paper_rmse"] == 0.84 and math.isfinite(t4.loc["all", "rmse"])
     t5 = pd.read_csv(root / "table5.csv", index_col=0)

@@ -11,7 +11,14 @@ import pytest
 
 from lvadcore import conformal
 from lvadcore.errors import InvalidValueError, ShapeError
-from lvadcore.export import load_numpy, load_rust, read_safetensors, save_ensemble, training_cohorts
+from lvadcore.export import (
+    load_numpy,
+    load_rust,
+    model_identity,
+    read_safetensors,
+    save_ensemble,
+    training_cohorts,
+)
 from lvadcore.recalibration import SLOPE_RANGE, fit_affine, recalibrate, recalibration_history
 from tiny_cnn import write_tiny_cnn
 
@@ -78,6 +85,10 @@ def test_recalibrated_file_maps_every_engine_and_keeps_the_weights(tmp_path: Pat
     assert recalibration_history(src) == []
     # A conformal calibration of the file before does not pass for the file after.
     assert conformal.model_checksum(src) == m0["checksum"] != conformal.model_checksum(out)
+    # The identity of a recalibrated file: its weights' checksum and a digest of its output maps.
+    ident = model_identity(m1)
+    assert ident.startswith(m0["checksum"] + "+") and len(ident) == 64 + 1 + 16
+    assert model_identity(m0) == m0["checksum"]
     # Again on labels the file already reads exactly: slope 1, and the two maps compose.
     again = recalibrate(out, x, load_rust(out).predict(x), tmp_path / "again.safetensors")
     assert again.slope == pytest.approx(1.0, abs=1e-9) and again.intercept == pytest.approx(0.0, abs=1e-7)

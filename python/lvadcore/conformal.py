@@ -518,20 +518,12 @@ def sidecar_path(model: str | Path) -> Path:
 
 
 def model_checksum(model: str | Path) -> str:
-    """The identity a calibration records of its model: the file's checksum (of the weight tensors)
-    and, for a file `lvadcore.recalibration` rewrote, a digest of every network's output map after
-    it (same weights, other estimates: a calibration of the file before does not hold)."""
-    import hashlib
+    """The identity a calibration records of its model (`lvadcore.export.model_identity`): a
+    recalibrated file has its weights' checksum but other estimates, so a calibration of the file
+    before does not hold for it."""
+    from lvadcore.export import model_identity, read_safetensors
 
-    from lvadcore.export import read_safetensors
-    from lvadcore.recalibration import history_in
-
-    _, meta = read_safetensors(model)
-    digest = str(meta.get("checksum", ""))
-    if not history_in(meta):
-        return digest
-    maps = sorted((k, v) for k, v in meta.items() if k.endswith(("output_mean", "output_std")))
-    return f"{digest}+{hashlib.sha256(json.dumps(maps).encode()).hexdigest()[:16]}"
+    return model_identity(read_safetensors(model)[1])
 
 
 def interval(

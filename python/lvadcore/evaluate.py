@@ -41,7 +41,7 @@ from lvadcore.batch import stream
 from lvadcore.cohort import Cohort, check_disjoint, make_cohort
 from lvadcore.control import ControllerConfig
 from lvadcore.errors import FormatError, InvalidValueError
-from lvadcore.export import training_cohorts
+from lvadcore.export import model_identity, training_cohorts
 from lvadcore.metrics import COLUMNS, agreement
 from lvadcore.protocol import Protocol
 from lvadcore.result import CONGESTION_ABOVE_MMHG, SUCTION_BELOW_MMHG
@@ -428,14 +428,12 @@ def evaluate(
     finally:
         if bar is not None:
             bar.close()
+    model_meta = _core.CnnModel(str(model_path)).metadata
     config = {
         "lvadcore_version": __version__,
         "model": str(model_path),
-        "model_metadata": {
-            k: v
-            for k, v in _core.CnnModel(str(model_path)).metadata.items()
-            if not k.endswith("architecture")
-        },
+        "model_identity": model_identity(model_meta),
+        "model_metadata": {k: v for k, v in model_meta.items() if not k.endswith("architecture")},
         "cohort": cohort.manifest(),
         "unseen_check": unseen,
         "scenarios": [s.name for s in scs],

@@ -149,6 +149,13 @@ def _tuning_line(ev: Evaluation) -> str:
     )
 
 
+def _identity(config: dict[str, Any]) -> str:
+    """The model's identity for the report's first line, its checksum cut to 12 hex digits; empty for
+    the results of runs before the identity was recorded."""
+    ident = str(config.get("model_identity", ""))
+    return f" (identity {ident[:12]}{ident[64:]})" if ident else ""
+
+
 def markdown(ev: Evaluation) -> str:
     """Tables IV and V next to the paper's values, speed difference and tracking."""
     from lvadcore.evaluate import PAPER_LABELS, PAPER_TABLE4, PAPER_TABLE5
@@ -158,7 +165,8 @@ def markdown(ev: Evaluation) -> str:
     parts = [
         "# Sensorless control evaluation",
         "",
-        f"Model `{ev.config['model']}`; {ev.config['cohort']['n_patients']} patients (seed "
+        f"Model `{ev.config['model']}`{_identity(ev.config)}; "
+        f"{ev.config['cohort']['n_patients']} patients (seed "
         f"{ev.config['cohort']['seed']}, preset {ev.config['cohort']['preset']}) x "
         f"{len(ev.config['scenarios'])} scenarios; {ev.seconds:.1f} s.",
         "",

@@ -172,6 +172,19 @@ def save(
     return digest
 
 
+def model_identity(metadata: Mapping[str, str]) -> str:
+    """What tells one CNN file's estimates from another's: its "checksum" (of the weight tensors) and,
+    for a file `lvadcore.recalibration` rewrote, "+" and a digest of every network's output map after
+    it. A recalibrated file keeps its weights, and so its checksum, but estimates otherwise."""
+    from lvadcore.recalibration import history_in
+
+    digest = str(metadata.get("checksum", ""))
+    if not history_in(metadata):
+        return digest
+    maps = sorted((k, v) for k, v in metadata.items() if k.endswith(("output_mean", "output_std")))
+    return f"{digest}+{hashlib.sha256(json.dumps(maps).encode()).hexdigest()[:16]}"
+
+
 def ensemble_checksum(member_checksums: Sequence[str]) -> str:
     """An ensemble file's checksum: SHA-256 hex of its members' checksums (hex), concatenated."""
     return hashlib.sha256("".join(member_checksums).encode("ascii")).hexdigest()
