@@ -6,7 +6,6 @@ import json
 import math
 import re
 import shutil
-import time
 from pathlib import Path
 from typing import Any
 
@@ -58,7 +57,10 @@ def test_report_and_results(study: tuple[Path, dict[str, dict[str, Any]]]) -> No
         assert title in md and title in page
     assert "| Average |" in md and "All scenarios" in md
     # The introduction names the optimiser the run used (the default decays the weights).
-    assert "8 AdamW (decoupled weight decay 3) iterations at batch 64. Unseen" in md  # no recalibration
+    assert (
+        "8 AdamW (decoupled weight decay 3) iterations at batch 64, each network's output recalibrated on "
+        "its training windows (kept as trained where the fitted slope is outside 0.5-2). Unseen" in md
+    )
     # Self-contained: every image is a data URI, and there are the expected figures.
     srcs = re.findall(r'src="([^"]*)"', page)
     assert len(srcs) >= 7 and all(s.startswith("data:image/png;base64,") for s in srcs)
@@ -128,6 +130,9 @@ def test_the_closed_loop_cnn_is_the_fold_ensemble_or_a_final_fit(
     for m in range(2):
         _, fold = read_safetensors(src / "cv" / "folds" / f"fold_{m + 1}.safetensors")
         assert meta[f"members.{m}.checksum"] == fold["checksum"]
+        # Recalibrated by default; 8 iterations on 3 patients may not learn enough for the map.
+        fold_info = json.loads(fold["train_info"])
+        assert "recalibration" in fold_info or "slope" in fold_info["recalibration_skipped"]
     assert _core.CnnModel(str(src / "model.safetensors")).members == 2
     cv_doc = json.loads((src / "cv" / "cv.json").read_text())
     assert json.loads(meta["train_info"])["windows"] == cv_doc["windows"]
@@ -267,17 +272,17 @@ def test_host_probe_times_the_fixed_simulation(monkeypatch: pytest.MonkeyPatch) 
 
     calls: list[tuple[str, float, float]] = []
     delays = iter([0.004, 0.050, 0.002])
+    clock = [100.0]  # a fake clock that only the fake simulation advances: no wall time is measured
 
     def fake(patient: Any, speed: float, duration: float) -> None:
         calls.append((patient.preset, speed, duration))
-        end = time.perf_counter() + next(delays)
-        while time.perf_counter() < end:
-            pass
+        clock[0] += next(delays)
 
     monkeypatch.setattr(sim_module, "simulate", fake)
+    monkeypatch.setattr(reproduce.time, "perf_counter", lambda: clock[0])
     ms = reproduce.host_probe(3)
     assert calls == [("default", 2600.0, 120.0)] * 3
-    assert 4.0 <= ms < 20.0
+    assert ms == pytest.approx(4.0)  # the median repeat, not the slow one (50 ms)
 
 
 def test_cpu_accounting_reads_proc_stat(tmp_path: Path) -> None:
@@ -481,11 +486,14 @@ def test_report_intro_names_the_output_recalibration() -> None:
     from lvadcore import reproduce_config, reproduce_report
 
     cfg = reproduce_config.defaults()
+    assert cfg["training"]["recalibrate_output"] is True  # the reproduction's default
     t3 = {"mode": "random", "folds": [{}, {}, {}], "windows": 100}
+    cfg["training"]["recalibrate_output"] = False
     assert "recalibrated" not in reproduce_report._intro(cfg, t3)
     cfg["training"]["recalibrate_output"] = True
     intro = reproduce_report._intro(cfg, t3)
     batch = cfg["training"]["batch_size"]
     assert (
-        f"iterations at batch {batch}, each network's output recalibrated on its training windows." in intro
+        f"iterations at batch {batch}, each network's output recalibrated on its training windows (kept as "
+        "trained where the fitted slope is outside 0.5-2)." in intro
     )

@@ -574,6 +574,23 @@ def test_recalibrated_output_is_the_least_squares_map_of_the_same_network(cohort
     assert res.recalibration["data"] == ["training windows"] and res.recalibration["n"] == len(cohort.y)
 
 
+def test_a_refused_recalibration_keeps_the_network_and_says_why(cohort: Windows) -> None:
+    """Inside training, a map whose slope is refused (here: labels of the opposite sign, slope < 0)
+    leaves the network as trained, warns, and is recorded in train_info, instead of ending the run."""
+    from lvadcore.train import _recalibrate_or_keep, recorded
+
+    res = fit(cohort.x, cohort.y, config=replace(QUICK, iterations=60))
+    before = {k: v.clone() for k, v in res.model.state_dict().items()}
+    with pytest.warns(UserWarning, match="output recalibration skipped"):
+        entry, why = _recalibrate_or_keep(res.model, cohort.x, -cohort.y)
+    assert entry is None and why is not None and "'slope'" in why and "0.5 to 2" in why
+    after = res.model.state_dict()
+    assert all(torch.equal(before[k], after[k]) for k in before)
+    info = recorded({"seed": 0}, replace(res, recalibration_skipped=why))
+    assert info == {"seed": 0, "recalibration_skipped": why}
+    assert recorded({"seed": 0}, res) == {"seed": 0}  # no recalibration asked for
+
+
 def test_cv_recalibration_script_is_the_cv_with_recalibrated_output(cohort: Windows, tmp_path: Path) -> None:
     """scripts/cv_recalibration.py, from the folds of a CV without recalibration, gives the out-of-fold
     estimates of the same CV trained with recalibrate_output (the weights are the same)."""

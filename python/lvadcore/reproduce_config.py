@@ -334,7 +334,13 @@ FULL: dict[str, dict[str, Any]] = {
         # Train on distinct windows only (the paper keeps every copy). Patient-grouped 10-fold CV of
         # the paper-size set: RMSE 2.11 mmHg against 2.44, better in 9 of the 10 folds [ASSUMED].
         "dedupe": True,
-        "recalibrate_output": False,
+        # Refit each network's output as a + b x estimate on its own training windows (the paper uses
+        # the output as trained). It undoes weight decay's pull toward the label mean; on the
+        # paper-size random split (`out/full20`, `scripts/cv_recalibration.py`) it lowered the mean
+        # fold RMSE from 1.205 to 1.118 mmHg (10 of 10 folds) and the fold ensemble's Table IV from
+        # 1.49 to 1.36 mmHg; `--quick`: Table III 2.48 to 2.45, Table IV 5.18 to 5.06 [ASSUMED,
+        # docs/model.md assumption 18].
+        "recalibrate_output": True,
     },
     "cv": {"mode": "random", "folds": 10},
     # The mean of the ten CV fold models, not the paper's one more CNN on every window: no more

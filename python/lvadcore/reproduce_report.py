@@ -26,6 +26,7 @@ import numpy as np
 from lvadcore import __version__, _core
 from lvadcore.evaluate import PAPER_LABELS, PAPER_TABLE4, PAPER_TABLE5, VARIANTS
 from lvadcore.metrics import COLUMNS, agreement
+from lvadcore.recalibration import SLOPE_RANGE
 
 #: Paper Table III (10-fold CV on 100 patients x 6 scenarios x 4 speeds).
 PAPER_TABLE3: dict[str, dict[str, float]] = {
@@ -334,7 +335,13 @@ def _intro(cfg: Any, t3: dict[str, Any]) -> str:
     tc, te, tr = cfg["train_cohort"], cfg["test_cohort"], cfg["training"]
     wd = float(tr["weight_decay"])
     optimiser = f"AdamW (decoupled weight decay {wd:g})" if wd > 0 else "Adam"
-    recal = ", each network's output recalibrated on its training windows" if tr["recalibrate_output"] else ""
+    lo, hi = SLOPE_RANGE
+    recal = (
+        ", each network's output recalibrated on its training windows (kept as trained where the "
+        f"fitted slope is outside {lo:g}-{hi:g})"
+        if tr["recalibrate_output"]
+        else ""
+    )
     return (
         f"Training cohort: {tc['patients']} patients x {len(tc['scenarios'])} scenarios x "
         f"{len(tc['speeds'])} speeds (seed {tc['seed']}). CNN: {t3['mode']} {len(t3['folds'])}-fold "

@@ -26,6 +26,7 @@ import math
 import os
 import shutil
 import time
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -239,6 +240,10 @@ class FitResult:
     # With `recalibrate_output`: the map's record for the exported file's train_info
     # (`Recalibration.entry`, data "training windows"); None without it.
     recalibration: dict[str, Any] | None = None
+    # With `recalibrate_output`, when the fit was refused (a slope outside
+    # `lvadcore.recalibration.SLOPE_RANGE`: a network that has not learnt): the reason; the network
+    # is kept as trained.
+    recalibration_skipped: str | None = None
 
 
 def _deterministic(cfg: TrainConfig) -> None:
@@ -381,13 +386,31 @@ def fit(
     if cfg.bn_recalibrate > 0:
         recalibrate_batch_norm(model, xs, cfg.bn_recalibrate, batch, cfg.seed)
     model.eval()
-    recal = recalibrate_output(model, x, y).entry(["training windows"]) if cfg.recalibrate_output else None
-    return FitResult(model, losses, time.perf_counter() - t0, recal)
+    recal, skipped = _recalibrate_or_keep(model, x, y) if cfg.recalibrate_output else (None, None)
+    return FitResult(model, losses, time.perf_counter() - t0, recal, skipped)
+
+
+def _recalibrate_or_keep(
+    model: PreloadCnn, x: NDArray[np.float32], y: NDArray[np.float32]
+) -> tuple[dict[str, Any] | None, str | None]:
+    """`recalibrate_output` inside a training run: (the map's record, None), or, where the slope is
+    refused, (None, the reason) with a warning and the model as trained, so that one network that has
+    not learnt (a short run, a tiny fold) does not end a CV or a reproduction."""
+    try:
+        return recalibrate_output(model, x, y).entry(["training windows"]), None
+    except InvalidValueError as e:
+        warnings.warn(f"output recalibration skipped, the network is kept as trained: {e}", stacklevel=2)
+        return None, str(e)
 
 
 def recorded(train_info: dict[str, Any], res: FitResult) -> dict[str, Any]:
-    """`train_info` with the fit's output recalibration, if it had one, under "recalibration"."""
-    return train_info if res.recalibration is None else {**train_info, "recalibration": [res.recalibration]}
+    """`train_info` with the fit's output recalibration, if it had one, under "recalibration", or
+    the reason it was skipped under "recalibration_skipped"."""
+    if res.recalibration is not None:
+        return {**train_info, "recalibration": [res.recalibration]}
+    if res.recalibration_skipped is not None:
+        return {**train_info, "recalibration_skipped": res.recalibration_skipped}
+    return train_info
 
 
 def recalibrate_output(model: PreloadCnn, x: NDArray[np.float32], y: NDArray[np.float32]) -> Recalibration:
