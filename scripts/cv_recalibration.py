@@ -17,7 +17,9 @@ fold the slope and intercept and the fold's RMSE and R before and after, and the
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -26,9 +28,10 @@ from typing import Any
 import numpy as np
 
 from lvadcore.commands._common import cohort_seeds
+from lvadcore.errors import InvalidValueError
 from lvadcore.export import load_rust, save_ensemble
 from lvadcore.metrics import agreement
-from lvadcore.recalibration import check_out, fit_affine, recalibrate
+from lvadcore.recalibration import SLOPE_RANGE, check_out, fit_affine, recalibrate
 from lvadcore.windows import Windows, distinct_rows, load_cohorts
 
 
@@ -54,7 +57,8 @@ def recalibrated_folds(
 ) -> list[dict[str, Any]]:
     """Per kept fold: the map fitted on its training windows (the distinct ones, as a CV with
     `dedupe` trained on; every one with `distinct` False), and its out-of-fold agreement and
-    estimates before and after the map. With `write_dir`, each fold's recalibrated file is written
+    estimates before and after the map (a fold whose slope `recalibrate` would refuse is kept as
+    trained, "skipped", as in training). With `write_dir`, each fold's recalibrated file is written
     there (`fold_<i>.safetensors`, `lvadcore.recalibration.recalibrate`), its path under "path"."""
     rows = []
     for number, f in fold_rows(folds_dir, len(w)):
@@ -62,15 +66,27 @@ def recalibrated_folds(
         train[f["va"]] = False
         tr = np.flatnonzero(train)
         keep = tr[distinct_rows(w.x[tr], w.y[tr])] if distinct else tr
+        path, fit = None, None
         if write_dir is not None:
             path = write_dir / f"fold_{number}.safetensors"
-            fit = recalibrate(f["model"], w.x[keep], w.y[keep], path)
-        else:
-            path, fit = None, fit_affine(load_rust(f["model"]).predict(w.x[keep]), w.y[keep])
+            try:
+                fit = recalibrate(f["model"], w.x[keep], w.y[keep], path)
+            except InvalidValueError as e:
+                if e.field != "slope":
+                    raise
+                path.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(f["model"], path)  # refused: the fold's network as trained
+        if fit is None:
+            fit = fit_affine(load_rust(f["model"]).predict(w.x[keep]), w.y[keep])
+        lo, hi = SLOPE_RANGE
+        skipped = not lo <= fit.slope <= hi
+        if skipped:  # as training does (`lvadcore.train._recalibrate_or_keep`): kept as trained
+            fit = dataclasses.replace(fit, intercept=0.0, slope=1.0, after=fit.before)
         y, est = w.y[f["va"]], fit.apply(f["est"])
         rows.append(
             {
                 "fold": number,
+                "skipped": skipped,
                 "intercept": fit.intercept,
                 "slope": fit.slope,
                 "training": {"before": fit.before, "after": fit.after},
@@ -114,7 +130,8 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         b, a, t = r["before"], r["after"], r["training"]
         print(
-            f"fold {r['fold']:>2}: estimate' = {r['intercept']:+.3f} + {r['slope']:.4f} x estimate "
+            f"fold {r['fold']:>2}: estimate' = {r['intercept']:+.3f} + {r['slope']:.4f} x estimate"
+            f"{' (map refused: kept as trained)' if r['skipped'] else ''} "
             f"(training RMSE {t['before']['rmse']:.3f} -> {t['after']['rmse']:.3f}); out of fold "
             f"RMSE {b['rmse']:.3f} -> {a['rmse']:.3f}, R {b['r']:.4f} -> {a['r']:.4f}, "
             f"bias {b['bias']:+.3f} -> {a['bias']:+.3f}"

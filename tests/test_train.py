@@ -625,6 +625,15 @@ def test_cv_recalibration_script_is_the_cv_with_recalibrated_output(cohort: Wind
         # The fold file trained with the map records it (the slope the script refits from the plain one).
         [entry] = recalibration_history(tmp_path / "refit" / f"fold_{r['fold']}.safetensors")
         assert entry["slope"] == pytest.approx(r["slope"], abs=1e-3)
+    # Labels of the opposite sign: every map is refused, and the script keeps each fold as trained,
+    # as training does (its estimates unchanged, its file a copy of the fold's).
+    flipped = replace(cohort, y=-cohort.y)
+    kept = script.recalibrated_folds(flipped, tmp_path, write_dir=tmp_path / "kept")
+    for r, before in zip(kept, rows, strict=True):
+        assert r["skipped"] and r["slope"] == 1.0 and r["intercept"] == 0.0
+        assert not before["skipped"]
+        np.testing.assert_allclose(load_rust(r["path"]).predict(cohort.x[r["va"]]), r["estimate"], atol=1e-6)
+        assert r["path"].read_bytes() == (tmp_path / f"fold_{r['fold']}.safetensors").read_bytes()
 
 
 def test_cv_split_between_machines_merges_into_the_whole(

@@ -240,9 +240,9 @@ class FitResult:
     # With `recalibrate_output`: the map's record for the exported file's train_info
     # (`Recalibration.entry`, data "training windows"); None without it.
     recalibration: dict[str, Any] | None = None
-    # With `recalibrate_output`, when the fit was refused (a slope outside
-    # `lvadcore.recalibration.SLOPE_RANGE`: a network that has not learnt): the reason; the network
-    # is kept as trained.
+    # With `recalibrate_output`, when the map was refused (a slope outside
+    # `lvadcore.recalibration.SLOPE_RANGE`, or estimates that do not vary: a network that has not
+    # learnt): the reason; the network is kept as trained.
     recalibration_skipped: str | None = None
 
 
@@ -393,7 +393,7 @@ def fit(
 def _recalibrate_or_keep(
     model: PreloadCnn, x: NDArray[np.float32], y: NDArray[np.float32]
 ) -> tuple[dict[str, Any] | None, str | None]:
-    """`recalibrate_output` inside a training run: (the map's record, None), or, where the slope is
+    """`recalibrate_output` inside a training run: (the map's record, None), or, where the map is
     refused, (None, the reason) with a warning and the model as trained, so that one network that has
     not learnt (a short run, a tiny fold) does not end a CV or a reproduction."""
     try:
