@@ -26,7 +26,7 @@ import lvadcore
 from lvadcore import _core
 from lvadcore.control import KERNELS, ControllerConfig
 from lvadcore.errors import LvadError
-from lvadcore.export import DEFAULT_MODEL, model_identity
+from lvadcore.export import DEFAULT_MODEL, model_identity, short_identity
 from lvadcore.protocol import Protocol
 from lvadcore.scenarios import table2
 
@@ -129,9 +129,8 @@ def main() -> None:
         f"lvadcore {info['lvadcore']}, {info['machine']}, python {info['python']}, one core (run_job in this "
         f"thread), load {info['load']:.1f}"
     )
-    ident = info["model_identity"]
     print(
-        f"model {model} (identity {ident[:12]}{ident[64:]}, {cnn.members} network(s)); "
+        f"model {model} (identity {short_identity(info['model_identity'])}, {cnn.members} network(s)); "
         f"tuned speed {tuned:g} rpm"
     )
     print(f"speed tuning of one patient (not in the figures below): {info['tune_ms']['median']:.0f} ms")

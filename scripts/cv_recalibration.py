@@ -17,7 +17,6 @@ fold the slope and intercept and the fold's RMSE and R before and after, and the
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import shutil
 import sys
@@ -31,7 +30,7 @@ from lvadcore.commands._common import cohort_seeds
 from lvadcore.errors import InvalidValueError
 from lvadcore.export import load_rust, save_ensemble
 from lvadcore.metrics import agreement
-from lvadcore.recalibration import SLOPE_RANGE, check_out, fit_affine, recalibrate
+from lvadcore.recalibration import Recalibration, check_out, check_slope, fit_affine, recalibrate
 from lvadcore.windows import Windows, distinct_rows, load_cohorts
 
 
@@ -66,22 +65,23 @@ def recalibrated_folds(
         train[f["va"]] = False
         tr = np.flatnonzero(train)
         keep = tr[distinct_rows(w.x[tr], w.y[tr])] if distinct else tr
-        path, fit = None, None
-        if write_dir is not None:
-            path = write_dir / f"fold_{number}.safetensors"
-            try:
+        path = None if write_dir is None else write_dir / f"fold_{number}.safetensors"
+        try:
+            if path is not None:
                 fit = recalibrate(f["model"], w.x[keep], w.y[keep], path)
-            except InvalidValueError as e:
-                if e.field != "slope":
-                    raise
+            else:
+                fit = fit_affine(load_rust(f["model"]).predict(w.x[keep]), w.y[keep])
+                check_slope(fit)
+            skipped = False
+        except InvalidValueError:
+            # Refused, as training's `lvadcore.train._recalibrate_or_keep` refuses it: the fold's
+            # network as trained (the identity map), its file copied unchanged.
+            skipped = True
+            if path is not None:
                 path.parent.mkdir(parents=True, exist_ok=True)
-                shutil.copyfile(f["model"], path)  # refused: the fold's network as trained
-        if fit is None:
-            fit = fit_affine(load_rust(f["model"]).predict(w.x[keep]), w.y[keep])
-        lo, hi = SLOPE_RANGE
-        skipped = not lo <= fit.slope <= hi
-        if skipped:  # as training does (`lvadcore.train._recalibrate_or_keep`): kept as trained
-            fit = dataclasses.replace(fit, intercept=0.0, slope=1.0, after=fit.before)
+                shutil.copyfile(f["model"], path)
+            kept = agreement(load_rust(f["model"]).predict(w.x[keep]), w.y[keep])
+            fit = Recalibration(0.0, 1.0, len(keep), kept, kept, [])
         y, est = w.y[f["va"]], fit.apply(f["est"])
         rows.append(
             {

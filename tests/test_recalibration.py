@@ -17,6 +17,7 @@ from lvadcore.export import (
     model_identity,
     read_safetensors,
     save_ensemble,
+    short_identity,
     training_cohorts,
 )
 from lvadcore.recalibration import SLOPE_RANGE, fit_affine, recalibrate, recalibration_history
@@ -89,6 +90,8 @@ def test_recalibrated_file_maps_every_engine_and_keeps_the_weights(tmp_path: Pat
     ident = model_identity(m1)
     assert ident.startswith(m0["checksum"] + "+") and len(ident) == 64 + 1 + 16
     assert model_identity(m0) == m0["checksum"]
+    assert short_identity(ident) == m0["checksum"][:12] + ident[64:]
+    assert short_identity(model_identity(m0)) == m0["checksum"][:12]
     # Again on labels the file already reads exactly: slope 1, and the two maps compose.
     again = recalibrate(out, x, load_rust(out).predict(x), tmp_path / "again.safetensors")
     assert again.slope == pytest.approx(1.0, abs=1e-9) and again.intercept == pytest.approx(0.0, abs=1e-7)

@@ -150,10 +150,12 @@ def _tuning_line(ev: Evaluation) -> str:
 
 
 def _identity(config: dict[str, Any]) -> str:
-    """The model's identity for the report's first line, its checksum cut to 12 hex digits; empty for
+    """The model's identity for the report's first line (`lvadcore.export.short_identity`); empty for
     the results of runs before the identity was recorded."""
+    from lvadcore.export import short_identity
+
     ident = str(config.get("model_identity", ""))
-    return f" (identity {ident[:12]}{ident[64:]})" if ident else ""
+    return f" (identity {short_identity(ident)})" if ident else ""
 
 
 def markdown(ev: Evaluation) -> str:

@@ -185,6 +185,12 @@ def model_identity(metadata: Mapping[str, str]) -> str:
     return f"{digest}+{hashlib.sha256(json.dumps(maps).encode()).hexdigest()[:16]}"
 
 
+def short_identity(identity: str) -> str:
+    """A `model_identity` for print: the checksum cut to 12 hex digits, the output-map digest kept."""
+    digest, plus, maps = identity.partition("+")
+    return digest[:12] + plus + maps
+
+
 def ensemble_checksum(member_checksums: Sequence[str]) -> str:
     """An ensemble file's checksum: SHA-256 hex of its members' checksums (hex), concatenated."""
     return hashlib.sha256("".join(member_checksums).encode("ascii")).hexdigest()
@@ -686,9 +692,11 @@ __all__ = [
     "load_estimator",
     "load_numpy",
     "load_rust",
+    "model_identity",
     "numpy_forward",
     "read_safetensors",
     "save",
     "save_ensemble",
+    "short_identity",
     "write_safetensors",
 ]
