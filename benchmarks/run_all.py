@@ -239,7 +239,8 @@ def projection(cl: Any, co: Any, tr: Any) -> dict[str, tuple[float, float, float
     final model's iterations at the measured Adam iteration only where `[model] estimator` is
     "final" (the default fold ensemble trains nothing more); the evaluation's tune jobs
     and patients x scenarios x (CNN, measured, constant) closed-loop runs on one core, divided by
-    the measured 2-thread speed-up of the cohort. Window extraction, I/O of the CV stage and the
+    the measured 2-thread speed-up of the cohort, and the same again for the reference CNN's
+    evaluation unless `[reference] model` is "off". Window extraction, I/O of the CV stage and the
     report are not counted."""
     if cl is None or co is None or tr is None:
         return {}
@@ -285,6 +286,8 @@ def projection(cl: Any, co: Any, tr: Any) -> dict[str, tuple[float, float, float
             per_patient[2] / 1e3 / speedup / 60,
         ),
     }
+    # The reference CNN's evaluation (`[reference] model`) runs the same closed loop once more.
+    stages["reference"] = stages["evaluate"] if FULL["reference"]["model"] != "off" else (0.0, 0.0, 0.0)
     stages["total"] = (
         sum(s[0] for s in stages.values()),
         sum(s[1] for s in stages.values()),

@@ -43,12 +43,16 @@ def test_projection_by_estimator(monkeypatch: pytest.MonkeyPatch) -> None:
     assert stages["cv"][0] == pytest.approx(folds * iters * 0.15 / 60)
     # 30 tune jobs + 30 x 6 x (30 ms x 3) on one core, over the 2-thread speed-up of 2
     assert stages["evaluate"][0] == pytest.approx((30 * 100.0 + 180 * 90.0) / 1e3 / 2 / 60)
+    assert stages["reference"] == stages["evaluate"]  # the shipped CNN through the same loop
     assert stages["total"][0] == pytest.approx(sum(v[0] for k, v in stages.items() if k != "total"))
 
     monkeypatch.setitem(full, "model", {"estimator": "final"})
     final = projection(*_inputs())
     assert final["model"] == pytest.approx((iters * 0.3 / 60, iters * 0.25 / 60, iters * 0.4 / 60))
     assert final["total"][0] == pytest.approx(stages["total"][0] + iters * 0.3 / 60)
+
+    monkeypatch.setitem(full, "reference", {"model": "off"})
+    assert projection(*_inputs())["reference"] == (0.0, 0.0, 0.0)
 
 
 def test_projection_needs_every_benchmark() -> None:

@@ -94,6 +94,48 @@ def test_report_and_results(study: tuple[Path, dict[str, dict[str, Any]]]) -> No
     assert "| host probe (ms) |" in md and "Host probe: the median time" in page
 
 
+def test_the_reference_cnn_runs_the_same_evaluation(study: tuple[Path, dict[str, dict[str, Any]]]) -> None:
+    """By default the shipped CNN goes through the evaluate stage's closed loop on the same test
+    patients: the same measured-preload and constant-speed runs, its own estimated-preload ones."""
+    from lvadcore.export import DEFAULT_MODEL, model_identity, read_safetensors, short_identity
+
+    out, records = study
+    ref = records["reference"]["info"]
+    assert ref["model"] == str(DEFAULT_MODEL) and "refused" not in ref
+    assert ref["identity"] == model_identity(read_safetensors(DEFAULT_MODEL)[1])
+    assert ref["train_patients"] == 600 and ref["runs"] == 12 and ref["failures"] == 0
+    ev = json.loads((out / "evaluate" / "results.json").read_text(encoding="utf-8"))
+    for variant in ("measured", "constant"):  # the same runs, so the same counts
+        for k in ("runs_ok", "suction_runs", "congestion_runs"):
+            assert ref["table5"][variant][k] == ev["table5"][variant][k]
+    assert all(_finite(ref["all"][k]) for k in ("r", "rmse", "rpc", "cv_pct", "bias"))
+    # An 8-iteration CNN and the shipped one estimate differently.
+    assert ref["all"]["rmse"] != pytest.approx(ev["table4"]["all"]["rmse"])
+    md = (out / "report.md").read_text(encoding="utf-8")
+    assert "## Reference CNN on the same test cohort" in md
+    row = next(line for line in md.splitlines() if line.startswith("| default_cnn.safetensors ("))
+    assert short_identity(ref["identity"]) in row and "trained on 600 patients" in row
+    assert f"| {ref['all']['rmse']:.2f} |" in row
+    assert "| this reproduction (3 training patients) |" in md
+    doc = json.loads((out / "results.json").read_text(encoding="utf-8"))
+    assert doc["reference"]["identity"] == ref["identity"]
+
+
+def test_the_reference_stage_is_off_or_refused_without_failing(tmp_path: Path) -> None:
+    from lvadcore.reproduce_report import reference_info
+
+    off = tiny(reference={"model": "off"})
+    assert reproduce.reference_path(off) is None
+    assert reproduce._reference(off, tmp_path, tmp_path / "r", False) == {"model": "off"}
+    assert reference_info({"reference": {"info": {"model": "off"}}}) is None
+    assert reference_info({}) is None  # a run from before the stage existed
+    # The shipped CNN was trained on cohort seed 2: a test cohort of that seed is refused, and the
+    # reproduction records why instead of failing.
+    seed2 = tiny(test_cohort={"seed": 2})
+    info = reproduce._reference(seed2, tmp_path, tmp_path / "r2", False)
+    assert info["model"].endswith("default_cnn.safetensors") and "'seed': 2 is the seed" in info["refused"]
+
+
 def test_rerun_skips_and_a_controller_change_reruns_only_what_depends_on_it(
     study: tuple[Path, dict[str, dict[str, Any]]], tmp_path: Path
 ) -> None:
@@ -108,7 +150,7 @@ def test_rerun_skips_and_a_controller_change_reruns_only_what_depends_on_it(
 
     changed = reproduce.run(tiny(controller={"u_scale": 12.0}), out, progress=False, echo=False)
     ran = [s for s, r in changed.items() if not r["skipped"]]
-    assert ran == ["evaluate", "report"]
+    assert ran == ["evaluate", "reference", "report"]
     doc = json.loads((out / "results.json").read_text(encoding="utf-8"))
     assert doc["config"]["controller"]["u_scale"] == 12.0
     ev = json.loads((out / "evaluate" / "results.json").read_text(encoding="utf-8"))
@@ -156,7 +198,8 @@ def test_fingerprints_follow_the_dependencies() -> None:
     fps2: dict[str, str] = {}
     for s in reproduce.STAGES:
         fps2[s] = reproduce.fingerprint(more, s, fps2)
-    assert [fps[s] == fps2[s] for s in reproduce.STAGES] == [True, False, False, False, False]
+    # The reference CNN's evaluation does not read the training: it keeps its fingerprint.
+    assert [fps[s] == fps2[s] for s in reproduce.STAGES] == [True, False, False, False, True, False]
     threads = tiny(study={"threads": 1})
     fps3: dict[str, str] = {}
     for s in reproduce.STAGES:
@@ -185,7 +228,7 @@ def test_protocol_bands_reach_the_test_protocol_and_only_the_evaluation() -> Non
         fps[s] = reproduce.fingerprint(base, s, fps)
         fps2[s] = reproduce.fingerprint(banded, s, fps2)
     # The bands change the evaluation and the report, not the training data, the CV or the model.
-    assert [fps[s] == fps2[s] for s in reproduce.STAGES] == [True, True, True, False, False]
+    assert [fps[s] == fps2[s] for s in reproduce.STAGES] == [True, True, True, False, False, False]
 
 
 def test_print_config_round_trips(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -221,6 +264,8 @@ def test_print_config_round_trips(tmp_path: Path, capsys: pytest.CaptureFixture[
         ("[protocol]\nt_end = 60.0\n", InvalidValueError, "protocol.t_end"),
         ("[controller.settings]\neta = 5.0\n", InvalidValueError, "controller.settings.eta"),
         ("[controller.settings]\ngain = 5.0\n", UnknownNameError, "controller.settings"),
+        ("[reference]\nmodel = 'no/such/file.safetensors'\n", InvalidValueError, "reference.model"),
+        ("[reference]\nmodel = 3\n", InvalidValueError, "reference.model"),
         ("[study\n", FormatError, "config"),
     ],
 )

@@ -5,10 +5,13 @@
     model       the final CNN on every window, exported to DIR/model.safetensors   (lvadcore.export)
     evaluate    unseen cohort, FFDL-MFAC with measured and estimated preload and constant speed:
                 Tables IV-V, Fig. 4, traces                                        (lvadcore.evaluate)
+    reference   the same evaluation with a second CNN (`[reference] model`, by default the shipped
+                one), so the reproduction's estimator reads beside it              (lvadcore.evaluate)
     report      DIR/report.md, DIR/report.html (self-contained), DIR/results.json  (reproduce_report)
 
 Each stage writes DIR/<stage>/stage.json with its fingerprint: the SHA-256 of the configuration keys
-it reads (`DEPENDS`), the fingerprints of the stages it reads from and the lvadcore version. A rerun
+it reads (`DEPENDS`), the fingerprints of the stages it reads from and the lvadcore version (and,
+for the reference stage, the reference file's `model_identity`, so a rewritten file reruns it). A rerun
 skips a stage whose last run finished with the same fingerprint; a changed fingerprint clears the
 stage's directory and reruns it, and with it everything downstream. `threads` and `cv_workers` are
 in no fingerprint (the results depend on them only through float rounding). The log, with each
@@ -45,7 +48,7 @@ if TYPE_CHECKING:
 
 Config = Mapping[str, Mapping[str, Any]]
 
-STAGES = ("train_data", "cv", "model", "evaluate", "report")
+STAGES = ("train_data", "cv", "model", "evaluate", "reference", "report")
 _TRAIN_PROTOCOL = ("protocol.t_pump_on", "protocol.t_scenario", "protocol.t_end")
 #: (configuration keys or whole sections, upstream stages) each stage's fingerprint covers.
 DEPENDS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
@@ -56,7 +59,11 @@ DEPENDS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
         ("study.preset", "study.spread", "test_cohort", "scenarios", "protocol", "controller"),
         ("model",),
     ),
-    "report": ((), ("train_data", "cv", "model", "evaluate")),
+    "reference": (
+        ("study.preset", "study.spread", "test_cohort", "scenarios", "protocol", "controller", "reference"),
+        (),
+    ),
+    "report": ((), ("train_data", "cv", "model", "evaluate", "reference")),
 }
 #: Bumped when a stage's outputs change meaning, so old directories are not reused.
 STAGE_FORMAT = 1
@@ -162,15 +169,27 @@ def depends(cfg: Config, stage: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
     return keys, ups
 
 
+def reference_path(cfg: Config) -> Path | None:
+    """The reference CNN file of `[reference] model`: the shipped model for "default", None for "off"."""
+    from lvadcore.export import DEFAULT_MODEL
+
+    v = cfg["reference"]["model"]
+    return None if v == "off" else DEFAULT_MODEL if v == "default" else Path(v)
+
+
 def fingerprint(cfg: Config, stage: str, upstream: Mapping[str, str]) -> str:
     keys, ups = depends(cfg, stage)
-    doc = {
+    doc: dict[str, Any] = {
         "stage": stage,
         "format": STAGE_FORMAT,
         "lvadcore_version": __version__,
         "config": {k: _pick(cfg, k) for k in keys},
         "upstream": {u: upstream[u] for u in ups},
     }
+    if stage == "reference" and (path := reference_path(cfg)) is not None:
+        from lvadcore.export import model_identity, read_safetensors
+
+        doc["reference_identity"] = model_identity(read_safetensors(path)[1])
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 
 
@@ -293,6 +312,7 @@ def run(
         "cv": _cv,
         "model": _model,
         "evaluate": _evaluate,
+        "reference": _reference,
         "report": _report,
     }
     fps: dict[str, str] = {}
@@ -538,6 +558,52 @@ def _evaluate(cfg: Config, root: Path, sdir: Path, progress: bool) -> dict[str, 
     return {"runs": len(ev.runs), "failures": len(ev.failures), "all": ev.table4.loc["all"].to_dict()}
 
 
+def _reference(cfg: Config, root: Path, sdir: Path, progress: bool) -> dict[str, Any]:
+    """The evaluate stage's closed loop with the reference CNN in place of the reproduction's (its
+    measured-preload and constant-speed runs are the same runs again). A test cohort that the
+    reference was trained on is refused by `evaluate` as for any model: the refusal is recorded and
+    the reproduction goes on."""
+    from lvadcore.errors import LvadError
+    from lvadcore.evaluate import evaluate
+    from lvadcore.export import read_safetensors
+
+    path = reference_path(cfg)
+    if path is None:
+        return {"model": "off"}
+    st, te = cfg["study"], cfg["test_cohort"]
+    try:
+        ev = evaluate(
+            path,
+            te["patients"],
+            te["seed"],
+            st["preset"],
+            te["scenarios"],
+            controller=controller(cfg),
+            protocol=test_protocol(cfg),
+            threads=threads(cfg),
+            out=sdir,
+            progress=progress,
+            spread=st["spread"],
+            interpretation=interpretation(cfg),
+            figures=False,
+        )
+    except LvadError as e:
+        return {"model": str(path), "refused": f"{type(e).__name__}: {e}"}
+    info = json.loads(read_safetensors(path)[1].get("train_info", "{}"))
+    return {
+        "model": str(path),
+        "identity": ev.config["model_identity"],
+        "train_patients": info.get("patients") if isinstance(info, dict) else None,
+        "runs": len(ev.runs),
+        "failures": len(ev.failures),
+        "all": ev.table4.loc["all"].to_dict(),
+        "table5": {
+            v: {k: int(ev.table5.loc[v, k]) for k in ("runs_ok", "suction_runs", "congestion_runs")}
+            for v in ev.table5.index
+        },
+    }
+
+
 def _report(
     cfg: Config, root: Path, sdir: Path, progress: bool, records: dict[str, dict[str, Any]] | None = None
 ) -> dict[str, Any]:
@@ -557,6 +623,7 @@ __all__ = [
     "interpretation",
     "network",
     "read_stage",
+    "reference_path",
     "run",
     "test_protocol",
     "threads",

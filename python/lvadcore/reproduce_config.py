@@ -16,6 +16,8 @@ Sections and keys (the defaults are `--quick`'s; `--full` uses the paper's sizes
     [model]         estimator ("folds": the mean of the CV fold models, no more training; "final": one
                     CNN trained on every window, the paper's)
     [controller]    law, update, u_scale and [controller.settings] (`lvadcore.control.ControllerConfig`)
+    [reference]     model: a second CNN run through the same closed-loop evaluation for contrast
+                    ("default": the one shipped with lvadcore; "off"; or a weight file's path)
 
 An unknown section or key raises `UnknownNameError`, a bad value `InvalidValueError`, a file that is
 not TOML `FormatError`; each names the field (`section.key`), the value and what is allowed.
@@ -99,6 +101,16 @@ def band(where: str, v: object) -> str | list[float]:
     if not lo < hi:
         raise _bad(where, v, allowed)
     return [lo, hi]
+
+
+def reference_model(where: str, v: object) -> str:
+    """The reference CNN: "default" (the shipped model), "off", or the path of an existing file."""
+    allowed = "'default', 'off' or the path of an existing CNN weight file"
+    if not isinstance(v, str) or not v:
+        raise _bad(where, v, allowed)
+    if v in ("default", "off") or Path(v).is_file():
+        return v
+    raise _bad(where, v, allowed)
 
 
 def real_list(item: Check, n: int | None = None, allowed: str = "") -> Check:
@@ -270,6 +282,13 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "u_scale": Key(real(1e-3, 1e6), "rpm per unit of the law's output"),
         "settings": Key(settings_table, "the law's settings (missing keys: the paper's values)"),
     },
+    "reference": {
+        "model": Key(
+            reference_model,
+            "a second CNN in the same closed-loop evaluation, for contrast: 'default' = the one shipped "
+            "with lvadcore, 'off', or a weight file's path",
+        ),
+    },
 }
 
 
@@ -353,6 +372,9 @@ FULL: dict[str, dict[str, Any]] = {
         "u_scale": _core.DEFAULT_U_SCALE,
         "settings": _paper_ffdl(),
     },
+    # Not in the paper: the shipped CNN (docs/model.md assumption 19) on the same test cohort, so a
+    # reproduction at the paper's 100 training patients reads beside the estimator users get.
+    "reference": {"model": "default"},
 }
 
 #: What --quick changes (sized for <= 15 minutes on 2 cores with every stage exercised).

@@ -25,6 +25,7 @@ import numpy as np
 
 from lvadcore import __version__, _core
 from lvadcore.evaluate import PAPER_LABELS, PAPER_TABLE4, PAPER_TABLE5, VARIANTS
+from lvadcore.export import short_identity
 from lvadcore.metrics import COLUMNS, agreement
 from lvadcore.recalibration import SLOPE_RANGE
 
@@ -392,6 +393,50 @@ def _table5(t5: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
     return header, rows
 
 
+def reference_info(records: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
+    """The reference stage's record (`lvadcore.reproduce._reference`), None where it did not run."""
+    info = records.get("reference", {}).get("info")
+    return info if isinstance(info, dict) and info.get("model") not in (None, "off") else None
+
+
+def _reference(cfg: Any, t: dict[str, Any], ref: dict[str, Any]) -> list[Block]:
+    name = Path(str(ref["model"])).name
+    if "refused" in ref:
+        return [
+            ("h2", "Reference CNN on the same test cohort"),
+            ("p", f"Not evaluated: {name} was refused on this test cohort ({ref['refused']})."),
+        ]
+    own = {k: t["table4"]["all"]["ours"][k] for k in KEYS}
+    est = t["table5"]["estimated"]["ours"]
+    trained = f", trained on {ref['train_patients']} patients" if ref.get("train_patients") else ""
+    rows = [
+        [
+            f"this reproduction ({cfg['train_cohort']['patients']} training patients)",
+            *[_fmt(own[k]) for k in KEYS],
+            _fmt(est["suction_runs"]),
+            _fmt(est["congestion_runs"]),
+        ],
+        [
+            f"{name} ({short_identity(str(ref['identity']))}{trained})",
+            *[_fmt(_f(ref["all"].get(k))) for k in KEYS],
+            _fmt(ref["table5"]["estimated"]["suction_runs"]),
+            _fmt(ref["table5"]["estimated"]["congestion_runs"]),
+        ],
+    ]
+    header = ["CNN", *[h for _, h in COLUMNS], "estimated runs with suction", "with congestion"]
+    return [
+        ("h2", "Reference CNN on the same test cohort"),
+        (
+            "p",
+            "Table IV (all scenarios) and the estimated-preload rows of Table V with the reference CNN "
+            "(`[reference] model`) in the closed loop in place of this reproduction's, on the same "
+            "patients, scenarios, protocol and controller. It tells the estimator's share of the "
+            "results from the cohort's.",
+        ),
+        ("table", (header, rows)),
+    ]
+
+
 def blocks(
     cfg: Any, t: dict[str, Any], figs: list[Figure], records: dict[str, dict[str, Any]], config_toml: str
 ) -> list[Block]:
@@ -418,8 +463,11 @@ def blocks(
         ("h2", "Table V: runs with suction (preload < 0 mmHg) or congestion (> 20 mmHg) after t_control"),
         ("table", _table5(t["table5"])),
         ("p", f"Mean |speed(measured) - speed(estimated)| after t_control, rpm: {speed}."),
-        ("h2", "Figures"),
     ]
+    ref = reference_info(records)
+    if ref is not None:
+        b += _reference(cfg, t, ref)
+    b += [("h2", "Figures")]
     b += [("fig", f) for f in figs]
     docs = model_docs()
     b += [("h2", "Model assumptions (docs/model.md)")]
@@ -574,6 +622,7 @@ def write(cfg: Any, root: Path, records: dict[str, dict[str, Any]], sdir: Path) 
             "stages": stages,
             "versions": versions(),
             "paper": {"table3": PAPER_TABLE3, "table4": PAPER_TABLE4, "table5": PAPER_TABLE5},
+            "reference": reference_info(records),
         }
     )
     (root / "results.json").write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")

@@ -15,7 +15,8 @@ DESCRIPTION = """\
 Reproduce the paper's study in stages, each skipped on a rerun when its inputs are unchanged:
 train_data (training cohort x scenarios x speeds) -> cv (k-fold CV of the CNN: Table III) -> model
 (final CNN, DIR/model.safetensors) -> evaluate (unseen cohort, FFDL-MFAC with measured and estimated
-preload and constant speed: Tables IV-V, Fig. 4) -> report (DIR/report.html, self-contained;
+preload and constant speed: Tables IV-V, Fig. 4) -> reference (the same closed loop with the
+shipped CNN, [reference] model) -> report (DIR/report.html, self-contained;
 DIR/report.md; DIR/results.json). The log with stage run times is DIR/reproduce.log.
 
 --quick (default) is sized for about 15 minutes on 2 cores; --full is the paper's sizes (100 x 6 x 4
