@@ -22,10 +22,10 @@ EXT_MISSING := $(if $(wildcard python/lvadcore/_core*.so python/lvadcore/_core*.
 CARGO_ENV := PYO3_PYTHON=$(abspath $(PY))
 DEMO_OUT := demo-out
 
-.PHONY: help venv build demo demo-sim test lint stubtest bench clean ext-missing
+.PHONY: help venv build demo demo-sim test lint wheel wheel-check stubtest bench clean ext-missing
 
 help: ## list the targets
-	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-9s %s\n", $$1, $$2}'
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
 
 venv: $(VENV_STAMP) ## create .venv with uv (python 3.11 and the dev tools) if missing or outdated
 
@@ -67,6 +67,12 @@ lint: venv ## cargo fmt --check, clippy -D warnings (with and without pyo3), ruf
 	$(VENV)/bin/ruff format --check python tests fuzz scripts benchmarks
 	$(VENV)/bin/mypy
 	$(MAKE) --no-print-directory stubtest
+
+wheel: venv ## build the release wheel into dist/ (maturin build --release)
+	PATH=$(abspath $(VENV))/bin:$$PATH $(CARGO_ENV) $(VENV)/bin/maturin build --release --out dist
+
+wheel-check: wheel ## install the wheel into a bare venv (no torch) and run the torch-free commands
+	PATH=$(abspath $(VENV))/bin:$$PATH scripts/wheel_check.sh "$$(ls -t dist/lvadcore-*.whl | head -1)"
 
 stubtest: build ## check python/lvadcore/_core.pyi against the built extension
 	$(PY) -m mypy.stubtest lvadcore._core
