@@ -520,12 +520,13 @@ def _model(cfg: Config, root: Path, sdir: Path, progress: bool) -> dict[str, Any
     return record
 
 
-def _evaluate(cfg: Config, root: Path, sdir: Path, progress: bool) -> dict[str, Any]:
+def _closed_loop(cfg: Config, model: Path, sdir: Path, progress: bool, **kw: Any) -> Any:
+    """`lvadcore.evaluate.evaluate` of `model` on the configured test cohort, protocol and controller."""
     from lvadcore.evaluate import evaluate
 
     st, te = cfg["study"], cfg["test_cohort"]
-    ev = evaluate(
-        root / "model" / "model.safetensors",
+    return evaluate(
+        model,
         te["patients"],
         te["seed"],
         st["preset"],
@@ -535,9 +536,15 @@ def _evaluate(cfg: Config, root: Path, sdir: Path, progress: bool) -> dict[str, 
         threads=threads(cfg),
         out=sdir,
         progress=progress,
-        train_data=root / "train_data" / "data",
         spread=st["spread"],
         interpretation=interpretation(cfg),
+        **kw,
+    )
+
+
+def _evaluate(cfg: Config, root: Path, sdir: Path, progress: bool) -> dict[str, Any]:
+    ev = _closed_loop(
+        cfg, root / "model" / "model.safetensors", sdir, progress, train_data=root / "train_data" / "data"
     )
     t_control = cfg["protocol"]["t_control"]
     est, meas, scs = [], [], []
@@ -564,29 +571,13 @@ def _reference(cfg: Config, root: Path, sdir: Path, progress: bool) -> dict[str,
     reference was trained on is refused by `evaluate` as for any model: the refusal is recorded and
     the reproduction goes on."""
     from lvadcore.errors import LvadError
-    from lvadcore.evaluate import evaluate
     from lvadcore.export import read_safetensors
 
     path = reference_path(cfg)
     if path is None:
         return {"model": "off"}
-    st, te = cfg["study"], cfg["test_cohort"]
     try:
-        ev = evaluate(
-            path,
-            te["patients"],
-            te["seed"],
-            st["preset"],
-            te["scenarios"],
-            controller=controller(cfg),
-            protocol=test_protocol(cfg),
-            threads=threads(cfg),
-            out=sdir,
-            progress=progress,
-            spread=st["spread"],
-            interpretation=interpretation(cfg),
-            figures=False,
-        )
+        ev = _closed_loop(cfg, path, sdir, progress, figures=False)
     except LvadError as e:
         return {"model": str(path), "refused": f"{type(e).__name__}: {e}"}
     info = json.loads(read_safetensors(path)[1].get("train_info", "{}"))
