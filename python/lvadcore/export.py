@@ -172,6 +172,15 @@ def save(
     return digest
 
 
+def train_info_of(metadata: Mapping[str, str]) -> dict[str, Any]:
+    """A CNN file's own train_info (metadata "train_info", JSON); {} when absent or unreadable."""
+    try:
+        info = json.loads(metadata.get("train_info", "{}"))
+    except ValueError:
+        return {}
+    return info if isinstance(info, dict) else {}
+
+
 def model_identity(metadata: Mapping[str, str]) -> str:
     """What tells one CNN file's estimates from another's: its "checksum" (of the weight tensors) and,
     for a file `lvadcore.recalibration` rewrote, "+" and a digest of every network's output map after
@@ -698,5 +707,6 @@ __all__ = [
     "save",
     "save_ensemble",
     "short_identity",
+    "train_info_of",
     "write_safetensors",
 ]

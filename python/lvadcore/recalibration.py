@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from lvadcore.errors import InvalidValueError, ShapeError
+from lvadcore.export import train_info_of
 from lvadcore.metrics import agreement
 
 #: The slopes `recalibrate` accepts: a map outside them says the data do not match the model.
@@ -199,18 +200,9 @@ def recalibrate(
     return fit
 
 
-def _train_info(meta: Mapping[str, str]) -> dict[str, Any]:
-    """A CNN file's own train_info (metadata "train_info", JSON); {} when absent or unreadable."""
-    try:
-        info = json.loads(meta.get("train_info", "{}"))
-    except ValueError:
-        return {}
-    return info if isinstance(info, dict) else {}
-
-
 def history_in(meta: Mapping[str, str]) -> list[dict[str, Any]]:
     """The "recalibration" entries of a CNN file's metadata `meta` (empty: never recalibrated)."""
-    history = _train_info(meta).get("recalibration")
+    history = train_info_of(meta).get("recalibration")
     return [h for h in history if isinstance(h, dict)] if isinstance(history, list) else []
 
 
@@ -219,7 +211,7 @@ def _record(
 ) -> dict[str, Any]:
     """The train_info of `meta` with the fit appended to "recalibration" and the windows' cohorts added
     to "data" and "cohort_seeds" (see `lvadcore.export.training_cohorts`)."""
-    info = _train_info(meta)
+    info = train_info_of(meta)
     info["recalibration"] = [*history_in(meta), fit.entry(data, cohort_seeds)]
     named = info.get("data")
     dirs = [named] if isinstance(named, str) else named if isinstance(named, list) else []

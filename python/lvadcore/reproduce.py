@@ -571,7 +571,7 @@ def _reference(cfg: Config, root: Path, sdir: Path, progress: bool) -> dict[str,
     reference was trained on is refused by `evaluate` as for any model: the refusal is recorded and
     the reproduction goes on."""
     from lvadcore.errors import LvadError
-    from lvadcore.export import read_safetensors
+    from lvadcore.export import train_info_of
 
     path = reference_path(cfg)
     if path is None:
@@ -580,11 +580,11 @@ def _reference(cfg: Config, root: Path, sdir: Path, progress: bool) -> dict[str,
         ev = _closed_loop(cfg, path, sdir, progress, figures=False)
     except LvadError as e:
         return {"model": str(path), "refused": f"{type(e).__name__}: {e}"}
-    info = json.loads(read_safetensors(path)[1].get("train_info", "{}"))
+    info = train_info_of(ev.config["model_metadata"])  # the file as evaluate read it
     return {
         "model": str(path),
         "identity": ev.config["model_identity"],
-        "train_patients": info.get("patients") if isinstance(info, dict) else None,
+        "train_patients": info.get("patients"),
         "runs": len(ev.runs),
         "failures": len(ev.failures),
         "all": ev.table4.loc["all"].to_dict(),
