@@ -4,6 +4,7 @@ small scale."""
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -234,3 +235,33 @@ def test_load_cohorts_joins_disjoint_cohorts_with_new_ids(tmp_path: Path) -> Non
     assert main([*argv, "--batch-size", "16", "--t-pump-on", "4", "--no-progress"]) == 0
     info = NumpyCnn.load(out / "model.safetensors").train_info
     assert info["patients"] == 5 and info["windows"] == len(both) and len(info["data"]) == 2
+
+
+def test_single_design_runs_one_condition_per_patient(tmp_path: Path) -> None:
+    """design "single": patient i runs condition i mod C of the crossed design's C (scenario, speed)
+    conditions, and each of its runs is bit for bit the crossed dataset's run of that patient and
+    condition. The manifest records the design (only when it is not the crossed default), so the
+    other design is refused in the same directory."""
+    cohort = make_cohort(5, 31)
+    crossed = _gen(tmp_path, "crossed", cohort, threads=2)
+    single = _gen(tmp_path, "single", cohort, threads=2, design="single")
+    rc, rs = open_dataset(crossed).runs, open_dataset(single).runs
+    assert len(rc) == 20 and len(rs) == 5 and set(rs["status"]) == {"ok"}
+    conditions = [("rising_svr", 2200.0), ("rising_svr", 3000.0), ("postural", 2200.0), ("postural", 3000.0)]
+    got = list(zip(rs["patient_id"], rs["scenario"], rs["speed_rpm"], strict=True))
+    assert got == [(i, *conditions[i % 4]) for i in range(5)]
+    bc, bs = open_dataset(crossed).beats, open_dataset(single).beats
+    cols = [c for c, _ in _core.beat_columns()]
+    for row in rs.itertuples():
+        twin = rc[(rc["patient_id"] == row.patient_id) & (rc["scenario"] == row.scenario)]
+        twin_id = int(twin.loc[twin["speed_rpm"] == row.speed_rpm, "run_id"].iloc[0])
+        x = bs.loc[bs["run_id"] == row.run_id, cols].to_numpy()
+        y = bc.loc[bc["run_id"] == twin_id, cols].to_numpy()
+        assert len(x) > 5 and x.tobytes() == y.tobytes()
+    assert "design" not in json.loads((crossed / "manifest.json").read_text())["config"]
+    assert json.loads((single / "manifest.json").read_text())["config"]["design"] == "single"
+    with pytest.raises(errors.FormatError, match="different generation"):
+        _gen(tmp_path, "single", cohort)
+    with pytest.raises(errors.InvalidValueError, match="design") as e:
+        _gen(tmp_path, "bad", cohort, design="latin")
+    assert e.value.field == "design" and not (tmp_path / "bad").exists()

@@ -257,6 +257,13 @@ def test_print_config_round_trips(tmp_path: Path, capsys: pytest.CaptureFixture[
         ("[test_cohort]\nseed = 1\n", InvalidValueError, "test_cohort.seed"),
         ("[cv]\nfolds = 17\nmode = 'patient'\n", InvalidValueError, "cv.folds"),
         ("[cv]\nmode = 'loo'\n", InvalidValueError, "cv.mode"),
+        ("[train_cohort]\ndesign = 'latin'\n", InvalidValueError, "train_cohort.design"),
+        # 3 patients of one run each are 3 runs: 4 random folds are too many.
+        (
+            "[train_cohort]\npatients = 3\ndesign = 'single'\n[cv]\nfolds = 4\nmode = 'random'\n",
+            InvalidValueError,
+            "cv.folds",
+        ),
         ("[training]\nlr = 0.0\n", InvalidValueError, "training.lr"),
         ("[training]\nweight_decay = 15\n", InvalidValueError, "training.weight_decay"),
         ("[network]\nbatch_norm = 1\n", InvalidValueError, "network.batch_norm"),
@@ -542,3 +549,38 @@ def test_report_intro_names_the_output_recalibration() -> None:
         f"iterations at batch {batch}, each network's output recalibrated on its training windows (kept as "
         "trained where the fitted slope is outside 0.5-2)." in intro
     )
+
+
+def test_the_single_design_reaches_the_training_data_and_its_fingerprints(tmp_path: Path) -> None:
+    """`[train_cohort] design = "single"` generates one run per patient and changes the fingerprint
+    of the training data and what is built on it; "crossed", the default, fingerprints as a config
+    written before the key existed, so such a reproduction resumes without running again."""
+    from lvadcore import reproduce_report
+    from lvadcore.dataset import open_dataset
+
+    crossed, single = tiny(), tiny(train_cohort={"design": "single"})
+    assert crossed["train_cohort"]["design"] == "crossed"
+    before = {k: dict(v) for k, v in crossed.items()}
+    del before["train_cohort"]["design"]
+    fa: dict[str, str] = {}
+    fb: dict[str, str] = {}
+    fc: dict[str, str] = {}
+    for s in reproduce.STAGES:
+        fa[s] = reproduce.fingerprint(crossed, s, fa)
+        fb[s] = reproduce.fingerprint(before, s, fb)
+        fc[s] = reproduce.fingerprint(single, s, fc)
+    assert fa == fb
+    assert [fa[s] == fc[s] for s in reproduce.STAGES] == [False, False, False, False, True, False]
+    reproduce._train_data(single, tmp_path, tmp_path / "train_data", False)
+    runs = open_dataset(tmp_path / "train_data" / "data").runs
+    assert list(runs["patient_id"]) == [0, 1, 2]
+    assert list(zip(runs["scenario"], runs["speed_rpm"], strict=True)) == [
+        ("falling_svr", 2600.0),
+        ("falling_svr", 3000.0),
+        ("postural", 2600.0),
+    ]
+    t3 = {"mode": "patient", "folds": [{}, {}], "windows": 10}
+    assert "3 patients, one each of the 2 scenarios x 2 speeds conditions" in reproduce_report._intro(
+        single, t3
+    )
+    assert "3 patients x 2 scenarios x 2 speeds" in reproduce_report._intro(crossed, t3)

@@ -59,17 +59,43 @@ class Report:
         return self.ran / self.seconds if self.seconds > 0 else math.nan
 
 
+#: Run designs of a cohort: every patient in every (scenario, speed) condition, or one condition each.
+DESIGNS = ("crossed", "single")
+
+
+def _check_design(design: str) -> None:
+    if design not in DESIGNS:
+        allowed = " or ".join(repr(d) for d in DESIGNS)
+        raise InvalidValueError(
+            f"invalid value for 'design': {design!r} (allowed: {allowed})", "design", repr(design), allowed
+        )
+
+
 def plan_runs(
-    cohort: Cohort, scenarios: Sequence[Scenario], speeds: Sequence[float] | None, protocol: Protocol
+    cohort: Cohort,
+    scenarios: Sequence[Scenario],
+    speeds: Sequence[float] | None,
+    protocol: Protocol,
+    design: str = "crossed",
 ) -> list[dict[str, Any]]:
-    """The runs in run_id order: patient-major, then scenario, then speed (training only)."""
+    """The runs in run_id order: patient-major, then scenario, then speed (training only).
+
+    design "crossed" (the paper's): every patient runs every scenario at every speed. "single": patient
+    i runs only condition i mod C of those C (scenario, speed) conditions, in the crossed order, so the
+    same number of runs spreads over C times as many patients and each condition gets every C-th
+    patient (equally often when the patient count is a multiple of C).
+    """
+    _check_design(design)
+    conditions = [
+        (sc.name, float(sp))
+        for sc in scenarios
+        for sp in (speeds if not protocol.tuned and speeds else [math.nan])
+    ]
     plan: list[dict[str, Any]] = []
     for pid in range(cohort.n):
-        for sc in scenarios:
-            for sp in speeds if not protocol.tuned and speeds else [math.nan]:
-                plan.append(
-                    {"run_id": len(plan), "patient_id": pid, "scenario": sc.name, "speed_rpm": float(sp)}
-                )
+        mine = conditions if design == "crossed" else [conditions[pid % len(conditions)]]
+        for name, sp in mine:
+            plan.append({"run_id": len(plan), "patient_id": pid, "scenario": name, "speed_rpm": sp})
     return plan
 
 
@@ -79,7 +105,11 @@ def _config(
     speeds: Sequence[float] | None,
     protocol: Protocol,
     interpretation: Interpretation | None,
+    design: str = "crossed",
 ) -> dict[str, Any]:
+    # "design" is recorded only when it is not the crossed default, so that datasets written before
+    # it existed still resume under the same command.
+    extra = {} if design == "crossed" else {"design": design}
     return {
         "lvadcore_version": __version__,
         "cohort": cohort.manifest(),
@@ -89,6 +119,7 @@ def _config(
         "speeds_rpm": None if protocol.tuned else [float(s) for s in speeds or []],
         "parameter_table": _core.parameter_table(),
         "patients_sha": _digest(cohort.values),
+        **extra,
     }
 
 
@@ -132,6 +163,7 @@ def generate(
     interpretation: Interpretation | None = None,
     command: Sequence[str] | None = None,
     writers: int | str = 0,
+    design: str = "crossed",
 ) -> Report:
     """Generate (or finish) the dataset of `cohort` x `scenarios` x `speeds` under `protocol`.
 
@@ -140,9 +172,11 @@ def generate(
     `writers`: processes that write the run files while the Rust pool simulates (0, the default:
     this process writes them; "auto": `auto_writers`, as the CLI does). The files are the same
     either way. Writer processes are spawned, so a script that asks for them needs the usual
-    `if __name__ == "__main__":` guard of multiprocessing code.
+    `if __name__ == "__main__":` guard of multiprocessing code. `design`: "crossed" (every patient x
+    scenario x speed, the paper's) or "single" (one condition per patient; `plan_runs`).
     """
     _check_speeds(speeds, protocol)
+    _check_design(design)
     if threads is not None and (
         isinstance(threads, bool) or not isinstance(threads, int | np.integer) or threads < 0
     ):
@@ -164,7 +198,7 @@ def generate(
     root = Path(out_dir)
     (root / "runs").mkdir(parents=True, exist_ok=True)
     remove_stale_temps(root)
-    config = _config(cohort, scenarios, speeds, protocol, interpretation)
+    config = _config(cohort, scenarios, speeds, protocol, interpretation, design)
     mpath = root / "manifest.json"
     if mpath.exists():
         import json
@@ -182,7 +216,7 @@ def generate(
 
     write_parquet(root / "patients.parquet", pa.Table.from_pandas(cohort.patients, preserve_index=False))
 
-    plan = plan_runs(cohort, scenarios, speeds, protocol)
+    plan = plan_runs(cohort, scenarios, speeds, protocol, design)
     by_name = {s.name: s for s in scenarios}
     pending = [r for r in plan if read_run_attrs(run_path(root, r["run_id"])) is None]
     report = Report(root, len(plan), len(plan) - len(pending), 0, invalid_patients=cohort.invalid())

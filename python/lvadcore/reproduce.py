@@ -159,6 +159,15 @@ def _pick(cfg: Config, key: str) -> Any:
     return cfg[section][name] if name else cfg[section]
 
 
+def _fingerprinted(cfg: Config, key: str) -> Any:
+    """`_pick`, less `train_cohort.design` where it is the crossed default: the stages of a reproduction
+    written before the key existed keep their fingerprints."""
+    value = _pick(cfg, key)
+    if key == "train_cohort" and value.get("design") == "crossed":
+        return {k: v for k, v in value.items() if k != "design"}
+    return value
+
+
 def depends(cfg: Config, stage: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
     """The configuration keys and upstream stages of `stage`: `DEPENDS`, where the fold ensemble
     (`[model] estimator = "folds"`) adds the CV stage (whose fingerprint covers its keys) to the
@@ -183,7 +192,7 @@ def fingerprint(cfg: Config, stage: str, upstream: Mapping[str, str]) -> str:
         "stage": stage,
         "format": STAGE_FORMAT,
         "lvadcore_version": __version__,
-        "config": {k: _pick(cfg, k) for k in keys},
+        "config": {k: _fingerprinted(cfg, k) for k in keys},
         "upstream": {u: upstream[u] for u in ups},
     }
     if stage == "reference" and (path := reference_path(cfg)) is not None:
@@ -402,6 +411,7 @@ def _train_data(cfg: Config, root: Path, sdir: Path, progress: bool) -> dict[str
         interpretation=interp,
         command=["lvadcore", "reproduce", "stage train_data"],
         writers="auto",
+        design=tc["design"],
     )
     fid = fidelity(sdir / "data")
     return {

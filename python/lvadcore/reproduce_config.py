@@ -3,7 +3,8 @@
 Sections and keys (the defaults are `--quick`'s; `--full` uses the paper's sizes, see `FULL`):
 
     [study]         preset, spread (patients = preset x U(1 - spread, 1 + spread)), threads (0 = all)
-    [train_cohort]  patients, seed, speeds (rpm, constant from t_pump_on), scenarios
+    [train_cohort]  patients, seed, speeds (rpm, constant from t_pump_on), scenarios, design ("crossed":
+                    every patient x scenario x speed, the paper's; "single": one of those per patient)
     [test_cohort]   patients, seed (not the training seed), scenarios
     [scenarios]     exercise_hr, exercise_volume, postural, tau (the readings of `lvadcore.scenarios`)
     [protocol]      t_pump_on, t_control, t_scenario, t_end (s), co_range, map_range, target, grid_step
@@ -185,6 +186,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "seed": Key(integer(0), "cohort seed"),
         "speeds": Key(real_list(_SPEED, allowed="1800-4000 rpm"), "constant pump speeds, rpm"),
         "scenarios": Key(scenario_names, "'all' or a list of Table II names"),
+        "design": Key(
+            choice("crossed", "single"),
+            "'crossed': every patient runs every scenario x speed (the paper's); 'single': patient i "
+            "runs condition i mod C of them only (lvadcore.generate.plan_runs)",
+        ),
     },
     "test_cohort": {
         "patients": Key(integer(1), "unseen test patients (the paper: 30)"),
@@ -311,6 +317,7 @@ FULL: dict[str, dict[str, Any]] = {
         "seed": 1,
         "speeds": [2000.0, 2600.0, 3000.0, 3400.0],
         "scenarios": "all",
+        "design": "crossed",
     },
     "test_cohort": {"patients": 30, "seed": 1001, "scenarios": "all"},
     "scenarios": {
@@ -438,7 +445,8 @@ def check(cfg: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
             f"!= {out['train_cohort']['seed']}",
         )
     cv, tc = out["cv"], out["train_cohort"]
-    groups = tc["patients"] * (1 if cv["mode"] == "patient" else len(tc["speeds"]) * len(tc["scenarios"]))
+    per_patient = 1 if tc["design"] == "single" else len(tc["speeds"]) * len(tc["scenarios"])
+    groups = tc["patients"] * (1 if cv["mode"] == "patient" else per_patient)
     if cv["folds"] > groups:
         raise InvalidValueError(
             f"invalid value for 'cv.folds': {cv['folds']} (allowed: 2 <= folds <= {groups}, the number of "

@@ -343,9 +343,14 @@ def _intro(cfg: Any, t3: dict[str, Any]) -> str:
         if tr["recalibrate_output"]
         else ""
     )
+    conditions = f"{len(tc['scenarios'])} scenarios x {len(tc['speeds'])} speeds"
+    design = (
+        f"{tc['patients']} patients, one each of the {conditions} conditions"
+        if tc["design"] == "single"
+        else f"{tc['patients']} patients x {conditions}"
+    )
     return (
-        f"Training cohort: {tc['patients']} patients x {len(tc['scenarios'])} scenarios x "
-        f"{len(tc['speeds'])} speeds (seed {tc['seed']}). CNN: {t3['mode']} {len(t3['folds'])}-fold "
+        f"Training cohort: {design} (seed {tc['seed']}). CNN: {t3['mode']} {len(t3['folds'])}-fold "
         f"cross-validation on {t3['windows']} windows, {tr['iterations']} {optimiser} iterations at "
         f"batch {tr['batch_size']}{recal}. Unseen test cohort: {te['patients']} patients x "
         f"{len(te['scenarios'])} scenarios (seed {te['seed']}). Each cell reads ours (paper, ours - "

@@ -22,7 +22,8 @@ factor drawn from numpy.random.default_rng(--seed); the same seed gives the same
 
 Protocols (times configurable with --t-*):
   training  pump off 0..t_pump_on, then a constant speed (each of --speeds), scenario at t_scenario,
-            end at t_end: patients x scenarios x speeds runs (the paper's CNN training set).
+            end at t_end: patients x scenarios x speeds runs (the paper's CNN training set);
+            with --design single, one scenario x speed condition per patient (patients runs).
   paper     pump off 0..t_pump_on, constant speed tuned per patient so that CO is 4-6 L/min and MAP
             70-90 mmHg (closest to 5 L/min, 80 mmHg; nearest to the box and flagged when none
             qualifies), controller slot from t_control (constant speed for now), scenario at
@@ -75,6 +76,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="constant speeds of the training protocol (default 2000,2600,3000,3400)",
     )
     g.add_argument("--scenarios", default="all", metavar="NAMES", help="comma list or 'all' (default)")
+    g.add_argument(
+        "--design",
+        choices=("crossed", "single"),
+        default="crossed",
+        help="crossed (default, the paper's): every patient runs every scenario x speed; single: "
+        "patient i runs only condition i mod C of the C scenario x speed conditions (as many runs "
+        "from C times as many patients)",
+    )
     g.add_argument("--scenario-file", metavar="FILE.toml", default=None, help="extra user scenarios (TOML)")
     g.add_argument(
         "--exercise-hr",
@@ -171,6 +180,7 @@ def run(args: argparse.Namespace) -> int:
         interpretation=interp,
         command=sys.argv,
         writers=args.writers,
+        design=args.design,
     )
     fig = fidelity(args.out)
     _print(report, fig, protocol.t_pump_on)
