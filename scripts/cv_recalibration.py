@@ -73,9 +73,11 @@ def recalibrated_folds(
                 fit = fit_affine(load_rust(f["model"]).predict(w.x[keep]), w.y[keep])
                 check_slope(fit)
             skipped = False
-        except InvalidValueError:
-            # Refused, as training's `lvadcore.train._recalibrate_or_keep` refuses it: the fold's
-            # network as trained (the identity map), its file copied unchanged.
+        except InvalidValueError as e:
+            if e.field != "slope":
+                raise
+            # The slope refused, as training's `lvadcore.train._recalibrate_or_keep` refuses it: the
+            # fold's network as trained (the identity map), its file copied unchanged.
             skipped = True
             if path is not None:
                 path.parent.mkdir(parents=True, exist_ok=True)

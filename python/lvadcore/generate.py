@@ -93,7 +93,10 @@ def plan_runs(
     ]
     plan: list[dict[str, Any]] = []
     for pid in range(cohort.n):
-        mine = conditions if design == "crossed" else [conditions[pid % len(conditions)]]
+        if design == "crossed" or not conditions:
+            mine = conditions
+        else:
+            mine = [conditions[pid % len(conditions)]]
         for name, sp in mine:
             plan.append({"run_id": len(plan), "patient_id": pid, "scenario": name, "speed_rpm": sp})
     return plan
@@ -176,7 +179,7 @@ def generate(
     scenario x speed, the paper's) or "single" (one condition per patient; `plan_runs`).
     """
     _check_speeds(speeds, protocol)
-    _check_design(design)
+    plan = plan_runs(cohort, scenarios, speeds, protocol, design)  # checks `design`, before any write
     if threads is not None and (
         isinstance(threads, bool) or not isinstance(threads, int | np.integer) or threads < 0
     ):
@@ -216,7 +219,6 @@ def generate(
 
     write_parquet(root / "patients.parquet", pa.Table.from_pandas(cohort.patients, preserve_index=False))
 
-    plan = plan_runs(cohort, scenarios, speeds, protocol, design)
     by_name = {s.name: s for s in scenarios}
     pending = [r for r in plan if read_run_attrs(run_path(root, r["run_id"])) is None]
     report = Report(root, len(plan), len(plan) - len(pending), 0, invalid_patients=cohort.invalid())

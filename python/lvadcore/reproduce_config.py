@@ -39,6 +39,7 @@ from lvadcore import _core
 from lvadcore._spec import close_matches, is_real, preset_names
 from lvadcore.control import PAPER_FFDL
 from lvadcore.errors import FormatError, InvalidValueError, LvadError, UnknownNameError
+from lvadcore.generate import DESIGNS
 from lvadcore.scenarios import TABLE2
 
 Check = Callable[[str, object], Any]
@@ -187,7 +188,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "speeds": Key(real_list(_SPEED, allowed="1800-4000 rpm"), "constant pump speeds, rpm"),
         "scenarios": Key(scenario_names, "'all' or a list of Table II names"),
         "design": Key(
-            choice("crossed", "single"),
+            choice(*DESIGNS),
             "'crossed': every patient runs every scenario x speed (the paper's); 'single': patient i "
             "runs condition i mod C of them only (lvadcore.generate.plan_runs)",
         ),

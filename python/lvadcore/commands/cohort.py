@@ -7,6 +7,7 @@ import sys
 from typing import TYPE_CHECKING, Any
 
 from lvadcore.errors import InvalidValueError
+from lvadcore.generate import DESIGNS
 
 if TYPE_CHECKING:
     from lvadcore.generate import Report
@@ -78,8 +79,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--scenarios", default="all", metavar="NAMES", help="comma list or 'all' (default)")
     g.add_argument(
         "--design",
-        choices=("crossed", "single"),
-        default="crossed",
+        choices=DESIGNS,
+        default=DESIGNS[0],
         help="crossed (default, the paper's): every patient runs every scenario x speed; single: "
         "patient i runs only condition i mod C of the C scenario x speed conditions (as many runs "
         "from C times as many patients)",
