@@ -56,6 +56,9 @@ def test_report_and_results(study: tuple[Path, dict[str, dict[str, Any]]]) -> No
     for title in ("Table III", "Table IV", "Table V", "Model assumptions", "Configuration"):
         assert title in md and title in page
     assert "| Average |" in md and "All scenarios" in md
+    # The pooled line sets the run's preload level beside the one the paper's RPC and CV imply.
+    assert "the paper's RPC and CV put its own at 5.77 mmHg (mean = RPC / 1.96 / CV)" in md
+    assert re.search(r"Mean preload of the pairs -?\d+\.\d\d mmHg", md)
     # The introduction names the optimiser the run used (the default decays the weights).
     assert (
         "8 AdamW (decoupled weight decay 3) iterations at batch 64, each network's output recalibrated on "
@@ -448,6 +451,43 @@ def test_cv_error_breakdown_partitions_the_out_of_fold_error(
     np.savez_compressed(bad / "cv" / "predictions.npz", **cut)
     with pytest.raises(ValueError, match="does not match the windows"):
         mod.breakdown(bad)
+
+
+def test_label_level_tilts_each_fold_to_the_papers_level(
+    study: tuple[Path, dict[str, dict[str, Any]]], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """scripts/label_level.py: per fold, the agreement as it is and reweighted to the mean preload
+    that the paper's RPC and CV of that fold imply (or to --mean), both the metrics module's."""
+    import numpy as np
+
+    from lvadcore.metrics import agreement, tilt_weights
+
+    mod = _script("label_level")
+    out, _ = study
+    with np.load(out / "cv" / "predictions.npz") as f:
+        pred, meas, fold = (np.asarray(f[k], np.float64) for k in ("predicted", "measured", "fold"))
+    levels = mod.paper_levels()
+    assert sorted(levels) == list(range(1, 11)) and all(5.75 < v < 5.86 for v in levels.values())
+    for target in (None, float(np.median(meas))):
+        rows = mod.fold_rows(pred, meas, fold.astype(np.int64), target)
+        assert [r["fold"] for r in rows] == [1, 2]
+        for r in rows:
+            k = fold == r["fold"] - 1
+            assert r["level"] == (levels[r["fold"]] if target is None else target)
+            assert r["as_is"] == agreement(pred[k], meas[k]) and r["n"] == int(k.sum())
+            if meas[k].min() < r["level"] < meas[k].max():
+                w = tilt_weights(meas[k], r["level"])
+                assert r["tilted"] == agreement(pred[k], meas[k], weights=w)
+            else:
+                assert r["tilted"] is None
+    assert (
+        mod.main(
+            [str(out / "cv" / "predictions.npz"), "--mean", str(target), "--json", str(tmp_path / "l.json")]
+        )
+        == 0
+    )
+    assert "at the paper's level" in capsys.readouterr().out
+    assert len(json.loads((tmp_path / "l.json").read_text())["folds"]) == 2
 
 
 def test_input_channel_study_runs_on_a_finished_study(

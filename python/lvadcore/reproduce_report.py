@@ -26,7 +26,7 @@ import numpy as np
 from lvadcore import __version__, _core
 from lvadcore.evaluate import PAPER_LABELS, PAPER_TABLE4, PAPER_TABLE5, VARIANTS
 from lvadcore.export import short_identity
-from lvadcore.metrics import COLUMNS, agreement
+from lvadcore.metrics import COLUMNS, agreement, implied_mean
 from lvadcore.recalibration import SLOPE_RANGE
 
 #: Paper Table III (10-fold CV on 100 patients x 6 scenarios x 4 speeds).
@@ -359,6 +359,21 @@ def _intro(cfg: Any, t3: dict[str, Any]) -> str:
     )
 
 
+def _level(t3: dict[str, Any]) -> str:
+    """The preload level of the windows beside the paper's, which its RPC and CV imply."""
+    p = PAPER_TABLE3["average"]
+    paper = implied_mean(p["rpc"], p["cv_pct"])
+    rpc, cv = t3["pooled"]["rpc"], t3["pooled"]["cv_pct"]
+    ours = (
+        implied_mean(rpc, cv) if math.isfinite(rpc) and math.isfinite(cv) and rpc > 0 and cv > 0 else math.nan
+    )
+    return (
+        f"Mean preload of the pairs {_fmt(ours)} mmHg; the paper's RPC and CV put its own at "
+        f"{_fmt(paper)} mmHg (mean = RPC / 1.96 / CV), and RMSE and RPC grow with the preload "
+        "(`scripts/label_level.py` compares the folds at the paper's level)."
+    )
+
+
 def _table3(t3: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
     rows = [[str(f["fold"]), *[_cell(f, k) for k in KEYS], str(f["n"])] for f in t3["folds"]]
     rows.append(["Average", *[_cell(t3["average"], k) for k in KEYS], ""])
@@ -456,7 +471,9 @@ def blocks(
         (
             "p",
             "Pooled over every out-of-fold window: "
-            + ", ".join(f"{h} {_fmt(t3['pooled'][k])}" for k, h in COLUMNS),
+            + ", ".join(f"{h} {_fmt(t3['pooled'][k])}" for k, h in COLUMNS)
+            + ". "
+            + _level(t3),
         ),
         ("h2", "Table IV: CNN estimate vs measured preload in the closed loop, unseen patients"),
         (
