@@ -2,7 +2,11 @@
 speeds (means of the last 5 beats of a 60 s run), the CO/MAP box, HVAD pulsatility, and the preload
 range of a +/-20 % cohort at the paper's four training speeds.
 
-    python scripts/calibration_report.py [--patients 60] [--seed 1]
+    python scripts/calibration_report.py [--patients 60] [--seed 1] [--preset P ...] [--set NAME=VALUE ...]
+
+`--set` changes a parameter of every preset reported (checked against its range by
+`lvadcore.Patient`), e.g. `--preset default --set v_total=4100` for the nominal patient and the
+cohort with less blood volume.
 """
 
 from __future__ import annotations
@@ -11,7 +15,7 @@ import argparse
 
 import numpy as np
 
-from lvadcore import _core
+from lvadcore import Patient, _core
 
 TABLE = _core.parameter_table()
 NAMES = [r["name"] for r in TABLE]
@@ -24,9 +28,18 @@ def last5(values: list[float], rpm: float, duration: float = 60.0) -> dict[str, 
     return dict(zip(COLS, np.asarray(out["beats"])[-5:].mean(axis=0), strict=True))
 
 
-def nominal_table(preset: str) -> None:
-    p = _core.preset_values(preset)
-    print(f"\n#### `{preset}`, nominal patient\n")
+def preset_values(preset: str, overrides: dict[str, float]) -> list[float]:
+    """The preset's parameter vector with `overrides`, validated as a Patient."""
+    return [float(v) for v in Patient(preset, overrides).values]
+
+
+def _title(preset: str, overrides: dict[str, float]) -> str:
+    return f"`{preset}`" + "".join(f", {k} = {v:g}" for k, v in overrides.items())
+
+
+def nominal_table(preset: str, overrides: dict[str, float]) -> None:
+    p = preset_values(preset, overrides)
+    print(f"\n#### {_title(preset, overrides)}, nominal patient\n")
     print("| rpm | LVEDP | MAP | CO | Q_av | Q_p mean | Q_p min | Q_p max | pulsatility | in box |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for rpm in SPEEDS:
@@ -39,12 +52,12 @@ def nominal_table(preset: str) -> None:
         )
 
 
-def cohort_range(preset: str, n: int, seed: int) -> None:
-    base = np.asarray(_core.preset_values(preset))
+def cohort_range(preset: str, n: int, seed: int, overrides: dict[str, float]) -> None:
+    base = np.asarray(preset_values(preset, overrides))
     t1 = np.array([r["table1"] > 0 for r in TABLE])
     rng = np.random.default_rng(seed)
     print(
-        f"\n#### `{preset}`: preload over {n} patients (+/-20 % on the 43 Table I parameters, "
+        f"\n#### {_title(preset, overrides)}: preload over {n} patients (+/-20 % on the 43 Table I parameters, "
         f"seed {seed}), beats after 20 s of a 40 s run\n"
     )
     print("| rpm | min | 5th pct | median | 95th pct | max | median pulsatility |")
@@ -70,11 +83,20 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--patients", type=int, default=60)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--preset", nargs="+", help="report only these presets")
+    ap.add_argument("--set", nargs="+", default=[], metavar="NAME=VALUE", help="parameter overrides")
     args = ap.parse_args()
-    for preset in ["reference-table1", "reference-lvhf", "default"]:
-        nominal_table(preset)
-    for preset in ["reference-lvhf", "default"]:
-        cohort_range(preset, args.patients, args.seed)
+    overrides: dict[str, float] = {}
+    for item in args.set:
+        name, sep, value = item.partition("=")
+        if not sep:
+            ap.error(f"--set {item!r}: expected NAME=VALUE")
+        overrides[name] = float(value)
+    chosen = args.preset or ["reference-table1", "reference-lvhf", "default"]
+    for preset in chosen:
+        nominal_table(preset, overrides)
+    for preset in [p for p in chosen if p != "reference-table1"]:
+        cohort_range(preset, args.patients, args.seed, overrides)
 
 
 if __name__ == "__main__":

@@ -29,7 +29,7 @@ def test_golden_run(golden: dict) -> None:
 
 
 # The default scheme (ETDRK4 at 2.5 ms) against the RK4 1 ms goldens: its accuracy, not rounding.
-# Measured worst deviations over the 12 runs: 0.018 mmHg (LV pressure samples and peak), 0.016 mL
+# Measured worst deviations over the 16 runs: 0.019 mmHg (LV pressure samples; peak 0.018), 0.016 mL
 # (ESV), 0.004 L/min (CO), 0.0014 mmHg (preload). The bounds are about 3x those; they are far below
 # the estimator's error (paper RMSE 0.84 mmHg) and the flow sensor's noise (0.38 L/min).
 DEFAULT_ATOL = 0.05

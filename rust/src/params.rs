@@ -247,10 +247,23 @@ pub enum Preset {
     ReferenceLvhf,
     /// The calibrated default (docs/model.md, "Fidelity calibration").
     Default,
+    /// The default with less stressed blood volume ([`PAPER_LEVEL_V_TOTAL`]), so that a training
+    /// cohort's preloads average what the paper's Table III implies (docs/model.md, "Preload level").
+    PaperLevel,
 }
 
+/// `v_total` of [`Preset::PaperLevel`], mL. The paper's RPC and CV put the mean preload of every
+/// one of its ten validation folds at 5.76-5.85 mmHg; with the default's 4500 mL a training-protocol
+/// cohort of 2400 patients averages 9.62 mmHg, with 4100 mL 6.04 mmHg (docs/model.md).
+pub const PAPER_LEVEL_V_TOTAL: f64 = 4100.0;
+
 /// Preset names accepted by [`Preset::from_name`], in display order.
-pub const PRESET_NAMES: &[&str] = &["default", "reference-table1", "reference-lvhf"];
+pub const PRESET_NAMES: &[&str] = &[
+    "default",
+    "reference-table1",
+    "reference-lvhf",
+    "paper-level",
+];
 
 impl Preset {
     pub fn from_name(name: &str) -> Result<Self> {
@@ -258,6 +271,7 @@ impl Preset {
             "reference-table1" => Ok(Preset::ReferenceTable1),
             "reference-lvhf" => Ok(Preset::ReferenceLvhf),
             "default" => Ok(Preset::Default),
+            "paper-level" => Ok(Preset::PaperLevel),
             _ => Err(Error::UnknownName {
                 kind: "preset",
                 name: name.to_owned(),
@@ -272,6 +286,7 @@ impl Preset {
             Preset::ReferenceTable1 => "reference-table1",
             Preset::ReferenceLvhf => "reference-lvhf",
             Preset::Default => "default",
+            Preset::PaperLevel => "paper-level",
         }
     }
 
@@ -283,6 +298,10 @@ impl Preset {
             Preset::ReferenceTable1 => {}
             Preset::ReferenceLvhf => p.e_es_lvf = 0.71,
             Preset::Default => apply_calibration(&mut p),
+            Preset::PaperLevel => {
+                apply_calibration(&mut p);
+                p.v_total = PAPER_LEVEL_V_TOTAL;
+            }
         }
         p
     }
@@ -338,8 +357,27 @@ mod tests {
             Preset::ReferenceTable1,
             Preset::ReferenceLvhf,
             Preset::Default,
+            Preset::PaperLevel,
         ] {
             preset.params().validate().unwrap();
+            assert_eq!(Preset::from_name(preset.name()).unwrap(), preset);
+            assert!(PRESET_NAMES.contains(&preset.name()));
+        }
+    }
+
+    #[test]
+    fn paper_level_is_the_default_with_less_blood() {
+        let (d, p) = (
+            Preset::Default.params().to_vec(),
+            Preset::PaperLevel.params().to_vec(),
+        );
+        let i = index_of("v_total").unwrap();
+        for (k, (a, b)) in d.iter().zip(&p).enumerate() {
+            if k == i {
+                assert_eq!((*a, *b), (4500.0, PAPER_LEVEL_V_TOTAL));
+            } else {
+                assert_eq!(a.to_bits(), b.to_bits(), "{}", PARAM_SPECS[k].name);
+            }
         }
     }
 
