@@ -57,8 +57,8 @@ def cohort_range(preset: str, n: int, seed: int, overrides: dict[str, float]) ->
     t1 = np.array([r["table1"] > 0 for r in TABLE])
     rng = np.random.default_rng(seed)
     print(
-        f"\n#### {_title(preset, overrides)}: preload over {n} patients (+/-20 % on the 43 Table I parameters, "
-        f"seed {seed}), beats after 20 s of a 40 s run\n"
+        f"\n#### {_title(preset, overrides)}: preload over {n} patients (+/-20 % on the 43 Table I "
+        f"parameters, seed {seed}), beats after 20 s of a 40 s run\n"
     )
     print("| rpm | min | 5th pct | median | 95th pct | max | median pulsatility |")
     print("|---|---|---|---|---|---|---|")

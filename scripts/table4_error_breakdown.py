@@ -4,7 +4,7 @@ measured preload) pairs split into a bias per run, a bias per patient and the re
 and by measured-preload band.
 
     python scripts/table4_error_breakdown.py [--model FILE] [--patients 30] [--seed 1001]
-        [--threads 2] [--json FILE]
+        [--preset P] [--threads 2] [--json FILE]
 
 "run bias" is the RMS over all pairs of each run's mean error (what a per-run offset correction would
 remove), "within run" the RMS of the rest (what a smoother of the estimates could at best reduce),
@@ -97,10 +97,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--model", default=None, help="CNN file (default: the shipped model)")
     ap.add_argument("--patients", type=int, default=30)
     ap.add_argument("--seed", type=int, default=1001)
+    ap.add_argument("--preset", default="default", help="preset the test cohort scales (default)")
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--json", default=None, metavar="FILE")
     args = ap.parse_args(argv)
-    ev = evaluate(args.model, args.patients, args.seed, threads=args.threads, progress=False, figures=False)
+    ev = evaluate(
+        args.model,
+        args.patients,
+        args.seed,
+        preset=args.preset,
+        threads=args.threads,
+        progress=False,
+        figures=False,
+    )
     t_control = float(ev.config["protocol"]["t_control"])
     parts: list[NDArray[np.float64]] = []
     patient: list[int] = []
