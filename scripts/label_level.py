@@ -36,6 +36,10 @@ def paper_levels() -> dict[int, float]:
     return {int(k): implied_mean(v["rpc"], v["cv_pct"]) for k, v in PAPER_TABLE3.items() if k != "average"}
 
 
+#: The level of Table III's average row, for folds beyond the paper's ten.
+PAPER_AVERAGE_LEVEL = implied_mean(PAPER_TABLE3["average"]["rpc"], PAPER_TABLE3["average"]["cv_pct"])
+
+
 def fold_rows(
     predicted: np.ndarray, measured: np.ndarray, fold: np.ndarray, mean: float | None = None
 ) -> list[dict[str, Any]]:
@@ -45,7 +49,7 @@ def fold_rows(
     for number in np.unique(fold) + 1:
         k = fold == number - 1
         y, est = measured[k], predicted[k]
-        target = mean if mean is not None else levels.get(int(number), levels[1])
+        target = mean if mean is not None else levels.get(int(number), PAPER_AVERAGE_LEVEL)
         try:
             tilted: dict[str, float] | None = agreement(est, y, weights=tilt_weights(y, target))
         except InvalidValueError:

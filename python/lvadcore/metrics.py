@@ -57,38 +57,34 @@ def agreement(
             value=str(est.shape),
             allowed="same length as measured, >= 2",
         )
+    d = est - meas
     if weights is not None:
-        return _weighted_agreement(est, meas, _weights(weights, est.size))
-    d = est - meas
+        return _weighted(est, meas, d, _weights(weights, est.size))
     sd = float(np.std(d, ddof=1))
-    mean_pair = float(np.mean((est + meas) / 2.0))
-    return {
-        "r": float(np.corrcoef(est, meas)[0, 1]),
-        "rmse": float(np.sqrt(np.mean(d * d))),
-        "rpc": 1.96 * sd,
-        "cv_pct": 100.0 * sd / mean_pair if mean_pair != 0 else float("nan"),
-        "bias": float(np.mean(d)),
-        "n": float(est.size),
-    }
+    r, rmse, bias = float(np.corrcoef(est, meas)[0, 1]), float(np.sqrt(np.mean(d * d))), float(np.mean(d))
+    return _figures(r, rmse, sd, float(np.mean((est + meas) / 2.0)), bias, est.size)
 
 
-def _weighted_agreement(est: FloatArray, meas: FloatArray, w: FloatArray) -> dict[str, float]:
-    """`agreement` with weights `w` (normalised to sum 1)."""
-    d = est - meas
-    bias = float(w @ d)
-    var = float(w @ (d - bias) ** 2) / (1.0 - float(w @ w))
-    sd = math.sqrt(max(var, 0.0))
-    mean_pair = float(w @ ((est + meas) / 2.0))
-    de, dm = est - float(w @ est), meas - float(w @ meas)
-    den = math.sqrt(float(w @ (de * de)) * float(w @ (dm * dm)))
+def _figures(r: float, rmse: float, sd: float, mean_pair: float, bias: float, n: int) -> dict[str, float]:
+    """`agreement`'s dict from its ingredients (SD of the differences, mean of the pairs)."""
     return {
-        "r": float(w @ (de * dm)) / den if den > 0 else float("nan"),
-        "rmse": math.sqrt(float(w @ (d * d))),
+        "r": r,
+        "rmse": rmse,
         "rpc": 1.96 * sd,
         "cv_pct": 100.0 * sd / mean_pair if mean_pair != 0 else float("nan"),
         "bias": bias,
-        "n": float(est.size),
+        "n": float(n),
     }
+
+
+def _weighted(est: FloatArray, meas: FloatArray, d: FloatArray, w: FloatArray) -> dict[str, float]:
+    """`agreement` with weights `w` (normalised to sum 1) of the differences `d` = est - meas."""
+    bias = float(w @ d)
+    sd = math.sqrt(max(float(w @ (d - bias) ** 2) / (1.0 - float(w @ w)), 0.0))
+    de, dm = est - float(w @ est), meas - float(w @ meas)
+    den = math.sqrt(float(w @ (de * de)) * float(w @ (dm * dm)))
+    r = float(w @ (de * dm)) / den if den > 0 else float("nan")
+    return _figures(r, math.sqrt(float(w @ (d * d))), sd, float(w @ ((est + meas) / 2.0)), bias, est.size)
 
 
 def _weights(weights: ArrayLike, n: int) -> FloatArray:
@@ -101,13 +97,13 @@ def _weights(weights: ArrayLike, n: int) -> FloatArray:
             value=str(w.shape),
             allowed=f"length {n}",
         )
-    total = float(w.sum()) if np.all(np.isfinite(w)) else math.nan
+    total = float(w.sum())  # NaN or inf when any weight is
     if not (np.all(w >= 0) and math.isfinite(total) and total > 0):
         raise InvalidValueError(
             "invalid value for 'weights': each weight must be finite and >= 0 with a positive sum "
             "(allowed: finite, >= 0, sum > 0)",
             field="weights",
-            value=f"min {float(np.nanmin(w)) if np.any(~np.isnan(w)) else math.nan}, sum {total}",
+            value=f"min {float(w.min())}, sum {total}",
             allowed="finite, >= 0, sum > 0",
         )
     return w / total
@@ -151,7 +147,7 @@ def tilt_weights(measured: ArrayLike, mean: float) -> FloatArray:
             value=repr(mean),
             allowed=f"{lo:g} < mean < {hi:g}",
         )
-    z = (y - y.mean()) / (hi - lo)  # in [-1, 1]: theta * z cannot overflow for |theta| < 700
+    z = (y - y.mean()) / (hi - lo)  # in [-1, 1], so the bracket below stays within |theta| < 1100
 
     def weights(theta: float) -> FloatArray:
         e = np.exp(theta * z - np.max(theta * z))

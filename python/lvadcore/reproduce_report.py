@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from lvadcore import __version__, _core
+from lvadcore.errors import InvalidValueError
 from lvadcore.evaluate import PAPER_LABELS, PAPER_TABLE4, PAPER_TABLE5, VARIANTS
 from lvadcore.export import short_identity
 from lvadcore.metrics import COLUMNS, agreement, implied_mean
@@ -363,10 +364,10 @@ def _level(t3: dict[str, Any]) -> str:
     """The preload level of the windows beside the paper's, which its RPC and CV imply."""
     p = PAPER_TABLE3["average"]
     paper = implied_mean(p["rpc"], p["cv_pct"])
-    rpc, cv = t3["pooled"]["rpc"], t3["pooled"]["cv_pct"]
-    ours = (
-        implied_mean(rpc, cv) if math.isfinite(rpc) and math.isfinite(cv) and rpc > 0 and cv > 0 else math.nan
-    )
+    try:
+        ours = implied_mean(t3["pooled"]["rpc"], t3["pooled"]["cv_pct"])
+    except InvalidValueError:  # no spread or no positive level to read
+        ours = math.nan
     return (
         f"Mean preload of the pairs {_fmt(ours)} mmHg; the paper's RPC and CV put its own at "
         f"{_fmt(paper)} mmHg (mean = RPC / 1.96 / CV), and RMSE and RPC grow with the preload "
