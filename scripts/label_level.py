@@ -28,16 +28,12 @@ import numpy as np
 
 from lvadcore.errors import InvalidValueError
 from lvadcore.metrics import agreement, implied_mean, tilt_weights
-from lvadcore.reproduce_report import PAPER_TABLE3
+from lvadcore.reproduce_report import PAPER_TABLE3, PAPER_TABLE3_LEVEL
 
 
 def paper_levels() -> dict[int, float]:
     """Fold number -> the mean preload that the paper's Table III RPC and CV of that fold imply."""
     return {int(k): implied_mean(v["rpc"], v["cv_pct"]) for k, v in PAPER_TABLE3.items() if k != "average"}
-
-
-#: The level of Table III's average row, for folds beyond the paper's ten.
-PAPER_AVERAGE_LEVEL = implied_mean(PAPER_TABLE3["average"]["rpc"], PAPER_TABLE3["average"]["cv_pct"])
 
 
 def fold_rows(
@@ -49,7 +45,8 @@ def fold_rows(
     for number in np.unique(fold) + 1:
         k = fold == number - 1
         y, est = measured[k], predicted[k]
-        target = mean if mean is not None else levels.get(int(number), PAPER_AVERAGE_LEVEL)
+        # a fold beyond the paper's ten gets the level of Table III's average row
+        target = mean if mean is not None else levels.get(int(number), PAPER_TABLE3_LEVEL)
         try:
             tilted: dict[str, float] | None = agreement(est, y, weights=tilt_weights(y, target))
         except InvalidValueError:

@@ -147,7 +147,7 @@ def tilt_weights(measured: ArrayLike, mean: float) -> FloatArray:
             value=repr(mean),
             allowed=f"{lo:g} < mean < {hi:g}",
         )
-    z = (y - y.mean()) / (hi - lo)  # in [-1, 1], so the bracket below stays within |theta| < 1100
+    z = (y - y.mean()) / (hi - lo)  # in [-1, 1]; exp is shifted by its maximum, so it cannot overflow
 
     def weights(theta: float) -> FloatArray:
         e = np.exp(theta * z - np.max(theta * z))

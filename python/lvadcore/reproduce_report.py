@@ -44,6 +44,8 @@ PAPER_TABLE3: dict[str, dict[str, float]] = {
     "10": {"r": 0.99, "rmse": 0.89, "rpc": 1.76, "cv_pct": 15.52, "bias": 0.04},
     "average": {"r": 0.99, "rmse": 0.88, "rpc": 1.73, "cv_pct": 15.29, "bias": 0.02},
 }
+#: The mean preload (mmHg) that Table III's average RPC and CV imply (`metrics.implied_mean`): 5.77.
+PAPER_TABLE3_LEVEL = implied_mean(PAPER_TABLE3["average"]["rpc"], PAPER_TABLE3["average"]["cv_pct"])
 KEYS = [k for k, _ in COLUMNS]
 T5_KEYS = ("suction_runs", "congestion_runs")
 T5_INSIDE = ("runs_target_inside", "suction_runs_target_inside", "congestion_runs_target_inside")
@@ -362,15 +364,13 @@ def _intro(cfg: Any, t3: dict[str, Any]) -> str:
 
 def _level(t3: dict[str, Any]) -> str:
     """The preload level of the windows beside the paper's, which its RPC and CV imply."""
-    p = PAPER_TABLE3["average"]
-    paper = implied_mean(p["rpc"], p["cv_pct"])
     try:
         ours = implied_mean(t3["pooled"]["rpc"], t3["pooled"]["cv_pct"])
     except InvalidValueError:  # no spread or no positive level to read
         ours = math.nan
     return (
         f"Mean preload of the pairs {_fmt(ours)} mmHg; the paper's RPC and CV put its own at "
-        f"{_fmt(paper)} mmHg (mean = RPC / 1.96 / CV), and RMSE and RPC grow with the preload "
+        f"{_fmt(PAPER_TABLE3_LEVEL)} mmHg (mean = RPC / 1.96 / CV), and RMSE and RPC grow with the preload "
         "(`scripts/label_level.py` compares the folds at the paper's level)."
     )
 
@@ -652,4 +652,14 @@ def write(cfg: Any, root: Path, records: dict[str, dict[str, Any]], sdir: Path) 
     return {"figures": [f.name for f in figs], "report": str((root / "report.html").resolve())}
 
 
-__all__ = ["PAPER_TABLE3", "blocks", "figures", "model_docs", "tables", "to_html", "to_markdown", "write"]
+__all__ = [
+    "PAPER_TABLE3",
+    "PAPER_TABLE3_LEVEL",
+    "blocks",
+    "figures",
+    "model_docs",
+    "tables",
+    "to_html",
+    "to_markdown",
+    "write",
+]
