@@ -184,23 +184,9 @@ CASES: list[CliCase] = [
     ("evaluate u-scale zero", [*EVAL, "--u-scale", "0"], ["'u_scale'", "0", "0.001 <= u_scale"]),
     ("evaluate update unknown", [*EVAL, "--update", "hourly"], ["--update", "invalid choice", "'hourly'"]),
     ("evaluate t-end early", [*EVAL, "--t-end", "60"], ["'t_end'", "60", "t_scenario = 70"]),
-    ("evaluate band text", [*EVAL, "--tune-preload-band", "low,high"], ["'tune_preload_band'", "'low,high'"]),
-    (
-        "evaluate band reversed",
-        [*EVAL, "--tune-preload-band", "8,4"],
-        ["'preload_band'", "(8.0, 4.0)", "low < high"],
-    ),
-    (
-        "evaluate band one number",
-        [*EVAL, "--tune-preload-band", "8"],
-        ["'tune_preload_band'", "'8'", "LO,HI"],
-    ),
-    ("evaluate target band text", [*EVAL, "--target-band", "a,b"], ["'target_band'", "'a,b'", "LO,HI"]),
-    (
-        "evaluate target band reversed",
-        [*EVAL, "--target-band", "16,4"],
-        ["'target_band'", "(16.0, 4.0)", "low < high"],
-    ),
+    ("evaluate tuning unknown", [*EVAL, "--tuning", "clinic"], ["--tuning", "invalid choice", "'clinic'"]),
+    ("faults tuning unknown", ["faults", "--tuning", "box"], ["--tuning", "invalid choice", "'box'"]),
+    ("cohort tuning unknown", ["cohort", "--out", str(DIR / "c"), "--tuning", "x"], ["--tuning", "'x'"]),
     ("evaluate model missing", [*EVAL, "--model", str(DIR / "none.safetensors")], ["'model'", "not a file"]),
     (
         "evaluate model a pickle",

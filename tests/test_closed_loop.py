@@ -147,24 +147,17 @@ def test_bad_controller_in_job_is_typed(tmp_path: Path) -> None:
         _core.run_job(job)  # type: ignore[arg-type]
 
 
-def test_target_band_clamps_the_target_and_reports_the_rule_value() -> None:
-    # The nominal patient's rule target (13.7 mmHg at the short protocol's tuned speed) clamped
-    # 3 mmHg from above and from below; without a band the target is the rule value itself.
+def test_target_is_the_mean_of_the_last_five_beats_before_the_controller() -> None:
+    # The paper's rule: the target preload is the mean preload of the last 5 beats completed
+    # before t_control, whatever the tuning.
     tuned = float(_core.run_job(SHORT.tune_job(NOMINAL))["speed"])  # type: ignore[arg-type]
-    plain = _core.run_job(closed_loop_job(SHORT, NOMINAL, tuned, "postural", ControllerConfig()))
-    rule = float(plain["rule_target_preload"])
-    assert float(plain["target_preload"]) == rule and 0.0 < rule < 20.0
-    for band, want in (((rule + 3.0, rule + 5.0), rule + 3.0), ((rule - 5.0, rule - 3.0), rule - 3.0)):
-        proto = Protocol(
-            kind="paper", t_pump_on=10.0, t_control=25.0, t_scenario=30.0, t_end=50.0, target_band=band
-        )
-        res = _core.run_job(closed_loop_job(proto, NOMINAL, tuned, "postural", ControllerConfig()))
-        assert float(res["rule_target_preload"]) == pytest.approx(rule, abs=1e-12)
-        assert float(res["target_preload"]) == pytest.approx(want, abs=1e-12)
-        # The controller (whose default target is its own feedback's mean) holds the clamped
-        # target, not the rule's: measured 16.63 for 16.72 and 10.29 for 10.72 mmHg.
-        last5 = float(np.asarray(res["beats"])[-5:, BC["preload"]].mean())
-        assert abs(last5 - want) < 1.0 and abs(last5 - rule) > 2.0, (last5, want, rule)
+    job = closed_loop_job(SHORT, NOMINAL, tuned, "postural", ControllerConfig(feedback="measured"))
+    res = _core.run_job(job)
+    beats = np.asarray(res["beats"])
+    before = beats[beats[:, BC["t_onset"]] + beats[:, BC["duration"]] < SHORT.t_control]
+    want = float(before[-5:, BC["preload"]].mean())
+    assert float(res["target_preload"]) == pytest.approx(want, abs=1e-9) and 0.0 < want < 20.0
+    assert "rule_target_preload" not in res
 
 
 def _tuned_candidate(res: dict[str, Any]) -> tuple[float, float]:
@@ -174,26 +167,26 @@ def _tuned_candidate(res: dict[str, Any]) -> tuple[float, float]:
     return float(row[0]), float(row[3])
 
 
-def test_band_first_tuning_trades_the_box_for_the_band() -> None:
-    # Patient 24 of the paper's unseen test cohort (seed 1001): inside the CO/MAP box every speed
-    # leaves preload above 16 mmHg (28 at the box's pick), so box-first tuning starts it congested
-    # and band-first tuning picks a faster speed (outside the box) whose preload is in the band.
-    params = make_cohort(30, seed=1001).params(24)
-    box, first = (
-        _core.run_job(Protocol(kind="paper", preload_band=(4.0, 16.0), band_first=bf).tune_job(params))
-        for bf in (False, True)
-    )
-    (s_box, p_box), (s_first, p_first) = _tuned_candidate(box), _tuned_candidate(first)  # type: ignore[arg-type]
-    assert box["in_box"] and p_box > 20.0
-    assert not first["in_box"] and 4.0 <= p_first <= 16.0 and s_first > s_box
-    # Every in-box candidate is above the band, so no rule could have stayed inside the box.
-    rows = np.asarray(box["candidates"])
-    co, mp, pre = rows[:, 1], rows[:, 2], rows[:, 3]
-    inside = (co >= 4.0) & (co <= 6.0) & (mp >= 70.0) & (mp <= 90.0)
-    assert inside.any() and (pre[inside] > 16.0).all()
-    # Without a band, band_first changes nothing.
-    plain = _core.run_job(Protocol(kind="paper", band_first=True).tune_job(params))
-    assert plain["speed"] == _core.run_job(PAPER.tune_job(params))["speed"]
+def test_clinical_tuning_picks_inside_the_box_and_the_band() -> None:
+    # Under the clinical tuning the tuned speed is inside the CO/MAP box with preload in 3-15 mmHg
+    # whenever a grid speed is, the closest to the target point among those; the paper's rule
+    # ignores the preload. Patient 2 of seed 1001 is in the box only above the band (ineligible),
+    # patient 0 has speeds inside both.
+    cohort = make_cohort(3, seed=1001)
+    clinical, paper = Protocol(kind="paper"), Protocol(kind="paper", tuning="paper")
+    for pid in (0, 1):
+        res = _core.run_job(clinical.tune_job(cohort.params(pid)))
+        speed, pre = _tuned_candidate(res)  # type: ignore[arg-type]
+        assert res["in_box"] and 3.0 <= pre <= 15.0
+        rows = np.asarray(res["candidates"])
+        co, mp, p = rows[:, 1], rows[:, 2], rows[:, 3]
+        ok = (co >= 4.0) & (co <= 6.0) & (mp >= 70.0) & (mp <= 90.0) & (p >= 3.0) & (p <= 15.0)
+        dist = np.hypot(co - 5.0, (mp - 80.0) / 10.0)
+        assert speed == rows[ok][np.argmin(dist[ok]), 0]
+    res = _core.run_job(clinical.tune_job(cohort.params(2)))
+    plain = _core.run_job(paper.tune_job(cohort.params(2)))
+    assert res["in_box"] and _tuned_candidate(res)[1] > 15.0  # nothing better inside the box
+    assert plain["in_box"]
 
 
 def test_kernel_sets_give_the_same_loop(nominal_tuned: float) -> None:

@@ -91,14 +91,12 @@ def test_campaign_size_and_files(campaign: tuple[Path, dict[str, Any], int]) -> 
     assert not list(out.glob(".*tmp*"))  # atomic writes leave no temporary files
 
 
-def test_campaign_runs_the_safety_bands_by_default(campaign: tuple[Path, dict[str, Any], int]) -> None:
+def test_campaign_runs_the_clinical_tuning_by_default(campaign: tuple[Path, dict[str, Any], int]) -> None:
     _, doc, _ = campaign
     proto = doc["config"]["protocol"]
-    assert list(proto["target_band"]) == [4.0, 16.0] and list(proto["preload_band"]) == [4.0, 16.0]
-    from lvadcore.commands._common import parse_band
-
-    assert parse_band("target_band", "off") is None and parse_band("target_band", "OFF ") is None
-    assert parse_band("target_band", "4,16") == (4.0, 16.0)
+    assert proto["tuning"] == "clinical" and list(proto["preload_band"]) == [3.0, 15.0]
+    screening = doc["config"]["screening"]
+    assert screening["tuning"] == "clinical" and screening["accepted"] == len(screening["accepted_draws"])
 
 
 def test_no_speed_limit_or_slew_violations(campaign: tuple[Path, dict[str, Any], int]) -> None:

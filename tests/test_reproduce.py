@@ -239,16 +239,19 @@ def test_the_factor_shape_reaches_both_cohorts_and_every_stage(tmp_path: Path) -
     )
 
 
-def test_protocol_bands_reach_the_test_protocol_and_only_the_evaluation() -> None:
+def test_tuning_reaches_the_test_protocol_and_only_the_evaluation() -> None:
     base = tiny()
     proto = reproduce.test_protocol(base)
-    assert proto.preload_band is None and proto.target_band is None and not proto.band_first  # the paper's
-    banded = tiny(protocol={"tuning_band": [4.0, 14.0], "target_band": [4.0, 14.0], "band_first": True})
-    proto = reproduce.test_protocol(banded)
-    assert proto.preload_band == (4.0, 14.0) and proto.target_band == (4.0, 14.0) and proto.band_first
-    fps, fps2 = _stage_prints(base, banded)
-    # The bands change the evaluation and the report, not the training data, the CV or the model.
-    assert [fps[s] == fps2[s] for s in reproduce.STAGES] == [True, True, True, False, False, False]
+    assert proto.tuning == "clinical" and proto.preload_band == (3.0, 15.0)  # the default
+    assert reproduce.other_tuning(base) == "paper"
+    paper = tiny(protocol={"tuning": "paper"})
+    assert reproduce.test_protocol(paper).tuning == "paper" and reproduce.other_tuning(paper) == "clinical"
+    banded = tiny(protocol={"preload_band": [4.0, 14.0]})
+    assert reproduce.test_protocol(banded).preload_band == (4.0, 14.0)
+    for other in (paper, banded):
+        fps, fps2 = _stage_prints(base, other)
+        # The tuning changes the evaluation and the report, not the training data, the CV or the model.
+        assert [fps[s] == fps2[s] for s in reproduce.STAGES] == [True, True, True, False, False, False]
 
 
 def test_print_config_round_trips(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -14,6 +14,7 @@ __all__ = [
     "DEFAULT_FS",
     "DEFAULT_SCHEME",
     "DEFAULT_U_SCALE",
+    "INLET_SUCTION_MIN_S",
     "KERNELS",
     "SPEED_MAX_RPM",
     "SPEED_MIN_RPM",
@@ -44,6 +45,7 @@ SPEED_MAX_RPM: float
 DEFAULT_DT: float
 DEFAULT_SCHEME: str
 DEFAULT_FS: float
+INLET_SUCTION_MIN_S: float
 DEFAULT_U_SCALE: float
 KERNELS: tuple[str, ...]
 

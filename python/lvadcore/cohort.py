@@ -17,11 +17,13 @@ factor spread / sqrt(2a + 1)), a < 1 nearer the ends.
 Parameters outside Table I (R_sa, R_pa, P_thor, septum, pericardium, pump) keep the preset's value.
 A sampled patient may fail the core's checks (e.g. a cycle too short for systole); it stays in the
 cohort and its runs are recorded as failed with the reason, so the ids of the others never shift.
+Test cohorts of the paper protocol under its default `clinical` tuning are the eligible draws of the
+same stream instead (`lvadcore.screening`), recorded in the manifest's `screening`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -58,7 +60,9 @@ class Cohort:
     """Patients (rows, in canonical parameter order) with the settings that drew them.
 
     `values` is (n_patients, n_params); patient ids are the row numbers 0..n-1. `seed` is None for a
-    cohort built from explicit values.
+    cohort built from explicit values. `screening` is the record of a test cohort drawn under the
+    clinical tuning (`lvadcore.screening`: which draws of the seed's stream were accepted), None for
+    a plain draw.
     """
 
     values: NDArray[np.float64]
@@ -66,6 +70,7 @@ class Cohort:
     spread: float
     preset: str
     factor_shape: float = 1.0
+    screening: Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
         n = len(param_specs())
@@ -123,6 +128,7 @@ class Cohort:
             "sampling": SAMPLING if self.factor_shape == 1.0 else SAMPLING_BETA,
             **shape,
             "table1_order": list(table1_names()),
+            **({"screening": dict(self.screening)} if self.screening is not None else {}),
         }
 
     @classmethod

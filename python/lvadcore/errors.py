@@ -29,12 +29,17 @@ class FormatError(LvadError, ValueError):
     """A configuration, TOML, weights or data file that cannot be read or fails its checks."""
 
 
+class IneligibleCohortError(LvadError, ValueError):
+    """A test cohort whose draws hold too few patients eligible under the clinical tuning."""
+
+
 class SimulationError(LvadError, RuntimeError):
     """The simulation itself failed (non-finite state, internal error)."""
 
 
 __all__ = [
     "FormatError",
+    "IneligibleCohortError",
     "InvalidValueError",
     "LvadError",
     "ShapeError",

@@ -1,8 +1,9 @@
 """Evaluation of sensorless control on unseen patients (paper II-E, III-B; Tables IV-V, Fig. 4).
 
 For each patient of a fresh cohort (a seed disjoint from the CNN's training cohort) one `tune` job
-finds the constant speed of the paper protocol; then, for each patient x scenario, three closed-loop
-runs share that speed and the same timeline:
+finds the constant speed of the paper protocol (under the default `clinical` tuning only eligible
+draws are admitted, `lvadcore.screening`); then, for each patient x scenario, three closed-loop runs
+share that speed and the same timeline:
 
     measured   FFDL-MFAC fed the measured preload (LVEDP at each beat onset)
     estimated  the same FFDL-MFAC fed the CNN estimate at each detected pump-flow peak
@@ -17,7 +18,10 @@ Figures, all over beats or samples at or after t_control (the controller-on peri
     Table IV   R, RMSE, RPC, CV, bias (lvadcore.metrics) of the CNN estimate against the measured
                preload of its beat, per scenario and all, from the estimated runs
     Table V    suction (preload < 0 mmHg) and congestion (preload > 20 mmHg): the number of runs with
-               at least one event (the paper's count, out of n_patients x scenarios) and of event beats
+               at least one event (the paper's count, out of n_patients x scenarios) and of event beats;
+               beside them the pump's inlet suction in the model (LV pressure below p_suc for at least
+               `_core.INLET_SUCTION_MIN_S` in a beat, `inlet_suction_*`), which starts while LVEDP
+               is still positive
     speed      mean |speed_measured - speed_estimated| per run, averaged per scenario (rpm)
     tracking   mean |preload - target| over beats in the last 10 s, and the share of samples at a
                speed limit (1800 or 4000 rpm), per scenario and variant
@@ -28,7 +32,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -38,7 +42,7 @@ from numpy.typing import NDArray
 
 from lvadcore import __version__, _core
 from lvadcore.batch import stream
-from lvadcore.cohort import Cohort, check_disjoint, make_cohort
+from lvadcore.cohort import Cohort, check_disjoint
 from lvadcore.control import ControllerConfig
 from lvadcore.errors import FormatError, InvalidValueError
 from lvadcore.export import model_identity, training_cohorts
@@ -46,6 +50,7 @@ from lvadcore.metrics import COLUMNS, agreement
 from lvadcore.protocol import Protocol
 from lvadcore.result import CONGESTION_ABOVE_MMHG, SUCTION_BELOW_MMHG
 from lvadcore.scenarios import Interpretation, Scenario, select
+from lvadcore.screening import box_preloads, screen
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -67,11 +72,14 @@ HAZARD_COLUMNS = (
     "congestion_runs",
     "suction_beats",
     "congestion_beats",
+    "inlet_suction_runs",
+    "inlet_suction_beats",
     "runs_target_inside",
     "suction_runs_target_inside",
     "congestion_runs_target_inside",
 )
 PATIENT_COLUMNS = (
+    "draw",
     "tuned_speed",
     "tuned_co",
     "tuned_map",
@@ -270,19 +278,6 @@ _CH = _columns(_core.channels())
 _BC = _columns(_core.beat_columns())
 
 
-def box_preloads(tuning: Mapping[str, Any], protocol: Protocol) -> NDArray[np.float64]:
-    """The preloads (mmHg) at the tuning grid's speeds (1800 rpm + k x grid_step) whose CO and MAP lie
-    inside the protocol's box: the starts a tuning that keeps the paper's rule can give the patient.
-    The refinements around the chosen speed are left out, so the answer does not depend on which
-    speed the tie-break chose."""
-    c = np.asarray(tuning.get("candidates", np.empty((0, 4))), dtype=np.float64).reshape(-1, 4)
-    k = (c[:, 0] - _core.SPEED_MIN_RPM) / protocol.grid_step
-    on_grid = np.abs(k - np.round(k)) < 1e-6
-    (co_lo, co_hi), (map_lo, map_hi) = protocol.co_range, protocol.map_range
-    inside = (c[:, 1] >= co_lo) & (c[:, 1] <= co_hi) & (c[:, 2] >= map_lo) & (c[:, 2] <= map_hi)
-    return c[on_grid & inside, 3]
-
-
 def safe_start(preloads: NDArray[np.float64]) -> bool:
     """Whether one of `preloads` (mmHg) lies between the hazard thresholds (0-20 mmHg, edges in)."""
     return bool(((preloads >= SUCTION_MMHG) & (preloads <= CONGESTION_MMHG)).any())
@@ -352,10 +347,10 @@ def reduce_run(
         # the others no tuning by the paper's rule avoids a hazard at the controller's start.
         box_safe=safe_start(in_box),
         target_preload=target,
-        rule_target_preload=float(res["rule_target_preload"]),
         beats_on=int(on.sum()),
         suction_beats=int((p_on < SUCTION_MMHG).sum()),
         congestion_beats=int((p_on > CONGESTION_MMHG).sum()),
+        inlet_suction_beats=int(inlet_suction(beats[on]).sum()) if beats.size else 0,
         preload_min=float(p_on.min()) if p_on.size else math.nan,
         preload_max=float(p_on.max()) if p_on.size else math.nan,
         preload_last5=float(pre[-5:].mean()) if pre.size else math.nan,
@@ -372,7 +367,15 @@ def reduce_run(
     )
     row["suction"] = row["suction_beats"] > 0
     row["congestion"] = row["congestion_beats"] > 0
+    row["inlet_suction"] = row["inlet_suction_beats"] > 0
     return RunTrace(row, t_b, pre, est, speed.astype(np.float32), fs)
+
+
+def inlet_suction(beats: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """Per beat row (`_core.beat_columns()` order): whether the pump's inlet suction was active, i.e.
+    LV pressure below p_suc for at least `_core.INLET_SUCTION_MIN_S` s of the beat (the model's own
+    suction, rust/src/beats.rs)."""
+    return np.asarray(beats[:, _BC["inlet_suction_s"]] >= _core.INLET_SUCTION_MIN_S - 1e-12, dtype=bool)
 
 
 def paper_protocol(protocol: Protocol | None) -> Protocol:
@@ -447,11 +450,7 @@ def evaluate(
         "constant": ControllerConfig(law="constant"),
     }
     scs: list[Scenario] = select(scenarios, interpretation)
-    cohort = make_cohort(n_patients, seed, spread, preset, factor_shape)
-    unseen = _check_unseen(cohort, model_path, train_data, train_seed)
-    invalid = cohort.invalid()
-    n_jobs = (cohort.n - len(invalid)) * (1 + len(scs) * len(variants))
-    bar = _bar(progress, n_jobs)
+    bar = _bar(progress, 0)
     rows: dict[tuple[int, str, str], RunTrace] = {}
 
     def failed(pid: int, sc: str, var: str, why: str) -> None:
@@ -460,24 +459,28 @@ def evaluate(
         )
 
     try:
-        pids = [p for p in range(cohort.n) if p not in invalid]
-        for p, why in invalid.items():
+        cohort, tuned, unusable, screening = screen(
+            n_patients,
+            seed,
+            proto,
+            spread=spread,
+            preset=preset,
+            factor_shape=factor_shape,
+            threads=threads,
+            bar=bar,
+        )
+        unseen = _check_unseen(cohort, model_path, train_data, train_seed)
+        if bar is not None:
+            bar.total += len(tuned) * len(scs) * len(variants)
+            bar.refresh()
+        for p, why in unusable.items():
             for sc in scs:
                 for var in variants:
-                    failed(p, sc.name, var, f"invalid patient: {why}")
-        tuned: dict[int, dict[str, Any]] = {}
-        for i, res, err in stream([proto.tune_job(cohort.params(p)) for p in pids], threads or 0, bar):
-            if res is not None:
-                tuned[pids[i]] = res
-            else:
-                for sc in scs:
-                    for var in variants:
-                        failed(pids[i], sc.name, var, f"speed tuning failed: {err}")
+                    failed(p, sc.name, var, why)
+        pids = sorted(tuned)
         plan: list[tuple[int, str, str]] = []
         jobs: list[dict[str, Any]] = []
         for p in pids:
-            if p not in tuned:
-                continue
             for sc in scs:
                 changes, shifts = sc.to_specs(cohort.base(p), proto.t_scenario)
                 for var, cfg in variants.items():
@@ -491,7 +494,10 @@ def evaluate(
                 failed(p, sc_name, var, str(err))
                 continue
             rows[(p, sc_name, var)] = reduce_run(
-                {"patient_id": p, "scenario": sc_name, "variant": var}, res, proto, tuned[p]
+                {"patient_id": p, "scenario": sc_name, "variant": var, "draw": screening.draws[p]},
+                res,
+                proto,
+                tuned[p],
             )
     finally:
         if bar is not None:
@@ -504,6 +510,7 @@ def evaluate(
         "model_metadata": {k: v for k, v in model_meta.items() if not k.endswith("architecture")},
         "cohort": cohort.manifest(),
         "unseen_check": unseen,
+        "screening": screening.to_dict(),
         "scenarios": [s.name for s in scs],
         "interpretation": (interpretation or Interpretation()).to_dict(),
         "protocol": proto.to_dict(),
@@ -518,7 +525,7 @@ def evaluate(
 
 
 def _bar(progress: bool, total: int) -> Any:
-    if not progress or total == 0:
+    if not progress:
         return None
     from tqdm import tqdm
 
@@ -572,6 +579,8 @@ def summarise(
             "congestion_runs": int(good["congestion"].sum()),
             "suction_beats": int(good["suction_beats"].sum()),
             "congestion_beats": int(good["congestion_beats"].sum()),
+            "inlet_suction_runs": int(good["inlet_suction"].sum()),
+            "inlet_suction_beats": int(good["inlet_suction_beats"].sum()),
             "runs_target_inside": len(inside),
             "suction_runs_target_inside": int(inside["suction"].sum()),
             "congestion_runs_target_inside": int(inside["congestion"].sum()),

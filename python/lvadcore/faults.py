@@ -494,8 +494,6 @@ def reduce_fault_run(
         "status": "ok",
         "error": "",
         "target_preload": float(res["target_preload"]),
-        # (a result dict built elsewhere may lack it: the target then is the rule's)
-        "rule_target_preload": float(res.get("rule_target_preload", res["target_preload"])),
         "speed_min": float(pumped.min()) if pumped.size else math.nan,
         "speed_max": float(pumped.max()) if pumped.size else math.nan,
         "speed_violations": int(out_of_range.sum()),
@@ -616,11 +614,11 @@ def run_campaign(
     training seed (as `lvadcore evaluate` checks). A failing run is recorded and the rest go on.
     """
     from lvadcore.batch import stream
-    from lvadcore.cohort import make_cohort
     from lvadcore.control import ControllerConfig
     from lvadcore.evaluate import _bar, _check_unseen, paper_protocol
     from lvadcore.export import DEFAULT_MODEL
     from lvadcore.scenarios import select
+    from lvadcore.screening import screen
 
     t0 = time.perf_counter()
     n_patients = _check_int("patients", n_patients, 1)
@@ -641,45 +639,40 @@ def run_campaign(
     model_path = Path(model) if model is not None else DEFAULT_MODEL
     cnn = ControllerConfig(feedback="cnn", model=str(model_path))
     constant = ControllerConfig(law="constant").job() | {"supervisor": {"enabled": False}}
-    cohort = make_cohort(n_patients, seed, spread, preset, factor_shape)
-    unseen = _check_unseen(cohort, model_path, None, train_seed)
-    invalid = cohort.invalid()
-    pids = [p for p in range(cohort.n) if p not in invalid]
-    n_jobs = len(pids) * (1 + len(scs) * (1 + len(fault_list)))
-    bar = _bar(progress, n_jobs)
+    bar = _bar(progress, 0)
     if bar is not None:
         bar.set_description("faults")
     runs: dict[tuple[int, str, str], dict[str, Any]] = {}
     bases: dict[tuple[int, str], dict[str, Any]] = {}
     logs: dict[tuple[int, str, str], list[dict[str, Any]]] = {}
-    tuned: dict[int, dict[str, Any]] = {}
 
     def failed(p: int, sc: str, fault: str, why: str) -> dict[str, Any]:
         return {"patient_id": p, "scenario": sc, "fault": fault, "status": "failed", "error": why}
 
     try:
-        for p, why in invalid.items():
+        cohort, tuned, unusable, screening = screen(
+            n_patients,
+            seed,
+            proto,
+            spread=spread,
+            preset=preset,
+            factor_shape=factor_shape,
+            threads=threads,
+            bar=bar,
+        )
+        unseen = _check_unseen(cohort, model_path, None, train_seed)
+        if bar is not None:
+            bar.total += len(tuned) * len(scs) * (1 + len(fault_list))
+            bar.refresh()
+        for p, why in unusable.items():
             for sc in scs:
-                bases[(p, sc.name)] = failed(p, sc.name, "constant", f"invalid patient: {why}")
+                bases[(p, sc.name)] = failed(p, sc.name, "constant", why)
                 for f in fault_list:
-                    runs[(p, sc.name, f.name)] = failed(p, sc.name, f.name, f"invalid patient: {why}")
-        for i, res, err in stream([proto.tune_job(cohort.params(p)) for p in pids], threads, bar):
-            if res is not None:
-                tuned[pids[i]] = res
-                continue
-            for sc in scs:
-                bases[(pids[i], sc.name)] = failed(
-                    pids[i], sc.name, "constant", f"speed tuning failed: {err}"
-                )
-                for f in fault_list:
-                    runs[(pids[i], sc.name, f.name)] = failed(
-                        pids[i], sc.name, f.name, f"speed tuning failed: {err}"
-                    )
+                    runs[(p, sc.name, f.name)] = failed(p, sc.name, f.name, why)
+        pids = sorted(tuned)
         plan: list[tuple[int, str, str]] = []
         jobs: list[dict[str, Any]] = []
         for p in pids:
-            if p not in tuned:
-                continue
             for k, sc in enumerate(scs):
                 changes, shifts = sc.to_specs(cohort.base(p), proto.t_scenario)
                 base = proto.protocol_job(cohort.params(p), tuned[p]["speed"], changes, shifts)
@@ -713,6 +706,7 @@ def run_campaign(
         "model": str(model_path),
         "cohort": cohort.manifest(),
         "unseen_check": unseen,
+        "screening": screening.to_dict(),
         "scenarios": [s.name for s in scs],
         "faults": [f.to_dict() for f in fault_list],
         "onset_s": t_on,

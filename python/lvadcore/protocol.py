@@ -9,15 +9,12 @@
               the last 5 beats before it); scenario at t_scenario; end at t_end. (Paper II-E.)
 
 Defaults are the paper's: 25, 50, 70 and 120 s; CO 4-6 L/min, MAP 70-90 mmHg, target (5, 80).
-`preload_band` (mmHg, default None = the paper's rule) is an optional clinical refinement of the
-tuning: among the speeds inside the box, those whose preload lies in the band come first. With
-`band_first` as well, the band outranks the box: speeds whose preload is in the band come first
-(inside the box, then nearest to it), then the speed nearest to the band, so a patient whose preload
-is above the band at every speed inside the box is tuned faster instead of starting congested.
-`target_band` (mmHg, default None = the paper's rule) clamps the controller's target preload into
-the band: a patient whose preload at the tuned speed is already below the suction or above the
-congestion threshold gets a target inside it instead of holding that preload (an assumption beyond
-the paper, see docs/model.md).
+
+`tuning` chooses how the paper protocol's test patients start (docs/model.md, assumption 23):
+`clinical` (the default) tunes among the speeds inside the box those whose preload lies in
+`preload_band` (3-15 mmHg), the closest to the target point among them, and admits only patients
+that have such a grid speed (`lvadcore.screening` replaces the others by further draws); `paper` is
+the printed rule: CO and MAP alone, every draw kept, whatever its preload.
 """
 
 from __future__ import annotations
@@ -31,6 +28,10 @@ from lvadcore.errors import InvalidValueError
 
 ProtocolKind = Literal["training", "paper"]
 KINDS: tuple[ProtocolKind, ...] = ("training", "paper")
+TuningRule = Literal["clinical", "paper"]
+TUNINGS: tuple[TuningRule, ...] = ("clinical", "paper")
+#: The clinical tuning's preload band, mmHg: the range the paper's reference [19] keeps preload in.
+CLINICAL_BAND = (3.0, 15.0)
 
 
 @dataclass(frozen=True)
@@ -47,9 +48,8 @@ class Protocol:
     target: tuple[float, float] = (5.0, 80.0)
     grid_step: float = 100.0
     dt: float | None = None
-    preload_band: tuple[float, float] | None = None
-    band_first: bool = False
-    target_band: tuple[float, float] | None = None
+    tuning: TuningRule = "clinical"
+    preload_band: tuple[float, float] = CLINICAL_BAND
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -78,16 +78,16 @@ class Protocol:
         object.__setattr__(self, "co_range", _pair("co_range", self.co_range, "L/min", ordered=True))
         object.__setattr__(self, "map_range", _pair("map_range", self.map_range, "mmHg", ordered=True))
         object.__setattr__(self, "target", _pair("target", self.target, "(CO L/min, MAP mmHg)"))
-        if not isinstance(self.band_first, bool):
+        if self.tuning not in TUNINGS:
             raise InvalidValueError(
-                f"invalid value for 'band_first': {self.band_first!r} (allowed: true or false)",
-                "band_first",
-                repr(self.band_first),
-                "true or false",
+                f"invalid value for 'tuning': {self.tuning!r} (allowed: {', '.join(TUNINGS)})",
+                field="tuning",
+                value=repr(self.tuning),
+                allowed=", ".join(TUNINGS),
             )
-        for name in ("preload_band", "target_band"):
-            if getattr(self, name) is not None:
-                object.__setattr__(self, name, _pair(name, getattr(self, name), "mmHg", ordered=True))
+        object.__setattr__(
+            self, "preload_band", _pair("preload_band", self.preload_band, "mmHg", ordered=True)
+        )
         self._order("t_pump_on", 0.0, "0 s")
         if self.kind == "paper":
             # Rust re-checks t_control >= t_pump_on + 5 and t_end > t_control.
@@ -124,9 +124,7 @@ class Protocol:
             "map_range": self.map_range,
             "target": self.target,
             "grid_step": self.grid_step,
-            "preload_band": self.preload_band,
-            "band_first": self.band_first,
-            "target_band": self.target_band,
+            "preload_band": self.preload_band if self.tuning == "clinical" else None,
         }
 
     def _base(self, params: list[float], changes: list[Any], shifts: list[Any]) -> dict[str, Any]:
@@ -174,7 +172,7 @@ class Protocol:
         for k in d:
             if k not in known:
                 raise unknown_name("protocol field", k, known)
-        for k in ("co_range", "map_range", "target", "preload_band", "target_band"):
+        for k in ("co_range", "map_range", "target", "preload_band"):
             if isinstance(d.get(k), list):
                 d[k] = tuple(d[k])
         return cls(**d)
@@ -199,4 +197,4 @@ def _pair(name: str, value: object, unit: str, *, ordered: bool = False) -> tupl
     return pair
 
 
-__all__ = ["KINDS", "Protocol", "ProtocolKind"]
+__all__ = ["CLINICAL_BAND", "KINDS", "TUNINGS", "Protocol", "ProtocolKind", "TuningRule"]

@@ -41,7 +41,7 @@ from lvadcore import __version__
 if TYPE_CHECKING:
     from lvadcore.control import ControllerConfig
     from lvadcore.model import CnnConfig
-    from lvadcore.protocol import Protocol
+    from lvadcore.protocol import Protocol, TuningRule
     from lvadcore.scenarios import Interpretation
     from lvadcore.train import TrainConfig
     from lvadcore.windows import WindowSettings
@@ -93,15 +93,9 @@ def test_protocol(cfg: Config) -> Protocol:
         map_range=tuple(p["map_range"]),
         target=tuple(p["target"]),
         grid_step=p["grid_step"],
-        preload_band=_band(p["tuning_band"]),
-        band_first=p["band_first"],
-        target_band=_band(p["target_band"]),
+        tuning=p["tuning"],
+        preload_band=(float(p["preload_band"][0]), float(p["preload_band"][1])),
     )
-
-
-def _band(v: Any) -> tuple[float, float] | None:
-    """A checked `[protocol]` band ("off" or [low, high]) as `Protocol` takes it."""
-    return None if v == "off" else (float(v[0]), float(v[1]))
 
 
 def interpretation(cfg: Config) -> Interpretation:
@@ -538,11 +532,17 @@ def _model(cfg: Config, root: Path, sdir: Path, progress: bool) -> dict[str, Any
     return record
 
 
-def _closed_loop(cfg: Config, model: Path, sdir: Path, progress: bool, **kw: Any) -> Any:
-    """`lvadcore.evaluate.evaluate` of `model` on the configured test cohort, protocol and controller."""
+def _closed_loop(
+    cfg: Config, model: Path, sdir: Path, progress: bool, tuning: TuningRule | None = None, **kw: Any
+) -> Any:
+    """`lvadcore.evaluate.evaluate` of `model` on the configured test cohort, protocol and controller
+    (with the speed tuning `tuning` in place of `[protocol] tuning` when given)."""
     from lvadcore.evaluate import evaluate
 
     st, te = cfg["study"], cfg["test_cohort"]
+    proto = test_protocol(cfg)
+    if tuning is not None:
+        proto = replace(proto, tuning=tuning)
     return evaluate(
         model,
         te["patients"],
@@ -550,7 +550,7 @@ def _closed_loop(cfg: Config, model: Path, sdir: Path, progress: bool, **kw: Any
         st["preset"],
         te["scenarios"],
         controller=controller(cfg),
-        protocol=test_protocol(cfg),
+        protocol=proto,
         threads=threads(cfg),
         out=sdir,
         progress=progress,
@@ -561,10 +561,17 @@ def _closed_loop(cfg: Config, model: Path, sdir: Path, progress: bool, **kw: Any
     )
 
 
+def other_tuning(cfg: Config) -> TuningRule:
+    """The speed tuning that the evaluate stage runs beside `[protocol] tuning`, so the report shows
+    Table V under both (its results in DIR/evaluate/<tuning>/)."""
+    return "paper" if cfg["protocol"]["tuning"] == "clinical" else "clinical"
+
+
 def _evaluate(cfg: Config, root: Path, sdir: Path, progress: bool) -> dict[str, Any]:
-    ev = _closed_loop(
-        cfg, root / "model" / "model.safetensors", sdir, progress, train_data=root / "train_data" / "data"
-    )
+    model, train = root / "model" / "model.safetensors", root / "train_data" / "data"
+    other = other_tuning(cfg)
+    _closed_loop(cfg, model, sdir / other, progress, tuning=other, train_data=train, figures=False)
+    ev = _closed_loop(cfg, model, sdir, progress, train_data=train)
     t_control = cfg["protocol"]["t_control"]
     est, meas, scs = [], [], []
     for (_, sc, var), tr in sorted(ev.traces.items()):
@@ -581,7 +588,12 @@ def _evaluate(cfg: Config, root: Path, sdir: Path, progress: bool) -> dict[str, 
         measured=np.concatenate(meas) if meas else np.zeros(0),
         scenario=np.concatenate(scs) if scs else np.zeros(0, np.str_),
     )
-    return {"runs": len(ev.runs), "failures": len(ev.failures), "all": ev.table4.loc["all"].to_dict()}
+    return {
+        "runs": len(ev.runs),
+        "failures": len(ev.failures),
+        "all": ev.table4.loc["all"].to_dict(),
+        "screening": {k: ev.config["screening"][k] for k in ("tuning", "drawn", "accepted", "rejected")},
+    }
 
 
 def _reference(cfg: Config, root: Path, sdir: Path, progress: bool) -> dict[str, Any]:

@@ -42,6 +42,7 @@ from lvadcore.cohort import MAX_FACTOR_SHAPE
 from lvadcore.control import PAPER_FFDL
 from lvadcore.errors import FormatError, InvalidValueError, LvadError, UnknownNameError
 from lvadcore.generate import DESIGNS
+from lvadcore.protocol import CLINICAL_BAND, TUNINGS
 from lvadcore.scenarios import TABLE2
 
 Check = Callable[[str, object], Any]
@@ -94,11 +95,9 @@ def boolean(where: str, v: object) -> bool:
     return v
 
 
-def band(where: str, v: object) -> str | list[float]:
-    """A preload band: "off", or [low, high] in mmHg with -20 <= low < high <= 60."""
-    allowed = "'off' or [low, high] mmHg with -20 <= low < high <= 60"
-    if v == "off":
-        return "off"
+def band(where: str, v: object) -> list[float]:
+    """A preload band: [low, high] in mmHg with -20 <= low < high <= 60."""
+    allowed = "[low, high] mmHg with -20 <= low < high <= 60"
     if not isinstance(v, list) or len(v) != 2:
         raise _bad(where, v, allowed)
     lo, hi = (real(-20.0, 60.0, unit="mmHg")(f"{where}[{i}]", x) for i, x in enumerate(v))
@@ -221,15 +220,12 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "map_range": Key(real_list(real(0.0, 200.0), 2), "speed tuning: MAP box, mmHg"),
         "target": Key(real_list(real(0.0, 200.0), 2), "speed tuning: (CO, MAP) aimed at inside the box"),
         "grid_step": Key(real(1.0, 1000.0, unit="rpm"), "speed tuning grid, rpm"),
-        "tuning_band": Key(
-            band, "speed tuning: prefer speeds whose preload is in [lo, hi] mmHg ('off': the paper's rule)"
+        "tuning": Key(
+            choice(*TUNINGS),
+            "test patients: 'clinical' admits only those with a speed inside the box whose preload is in "
+            "preload_band (others replaced by further draws); 'paper': the printed rule, every draw kept",
         ),
-        "band_first": Key(
-            boolean, "speed tuning: rank tuning_band before the CO/MAP box (false: the box first)"
-        ),
-        "target_band": Key(
-            band, "clamp the controller's target preload into [lo, hi] mmHg ('off': the paper's rule)"
-        ),
+        "preload_band": Key(band, "clinical tuning: the steady preload band of an admitted start, mmHg"),
     },
     "windows": {
         "length": Key(integer(16, 4000), "CNN input: samples of pump flow at 200 Hz ending at a peak")
@@ -342,9 +338,8 @@ FULL: dict[str, dict[str, Any]] = {
         "map_range": [70.0, 90.0],
         "target": [5.0, 80.0],
         "grid_step": 100.0,
-        "tuning_band": "off",
-        "band_first": False,
-        "target_band": "off",
+        "tuning": "clinical",
+        "preload_band": list(CLINICAL_BAND),
     },
     "windows": {"length": 600},
     "network": {"fc": [100, 20], "slope": 0.01, "dropout": 0.2, "batch_norm": True, "width": 1.0},

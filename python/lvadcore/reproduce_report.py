@@ -3,8 +3,10 @@
 The report is a list of blocks (headings, paragraphs, tables, figures) rendered twice: to markdown
 (figures as PNG files under DIR/report/figures/) and to HTML (figures embedded as base64 data URIs,
 no external file). Tables III-V show each of our figures with the paper's and the difference,
-`ours (paper, ours - paper)`. results.json holds the same numbers under table3, table4, table5,
-and under tuning the counts of test patients whose start the speed tuning forces out of 0-20 mmHg.
+`ours (paper, ours - paper)`. results.json holds the same numbers under table3, table4, table5;
+under screening how the test cohort was drawn (`lvadcore.screening`); under tuning the counts of
+test patients whose start the speed tuning forces out of 0-20 mmHg; and under table5_other Table V
+with the other speed tuning (`clinical` / `paper`) on the same seed, with its own tuning counts.
 """
 
 from __future__ import annotations
@@ -50,6 +52,7 @@ PAPER_TABLE3_LEVEL = implied_mean(PAPER_TABLE3["average"]["rpc"], PAPER_TABLE3["
 KEYS = [k for k, _ in COLUMNS]
 T5_KEYS = ("suction_runs", "congestion_runs")
 T5_INSIDE = ("runs_target_inside", "suction_runs_target_inside", "congestion_runs_target_inside")
+T5_INLET = ("inlet_suction_runs", "inlet_suction_beats")
 HQ_SPEEDS = (1800.0, 2200.0, 2600.0, 3000.0, 3400.0, 4000.0)
 PV_SPEEDS = (0.0, 2000.0, 2600.0, 3200.0)
 PV_SECONDS = 20.0
@@ -80,6 +83,45 @@ def _compare(ours: dict[str, Any], paper: dict[str, float], keys: list[str]) -> 
     return {"ours": o, "paper": p, "difference": {k: o[k] - p[k] for k in keys}}
 
 
+def _table5_of(ev: dict[str, Any]) -> dict[str, Any]:
+    """Table V of an evaluation's results.json: ours, the paper's and ours - paper per variant."""
+    t5 = {}
+    keys = ("runs", "runs_ok", *T5_KEYS, "suction_beats", "congestion_beats", *T5_INLET, *T5_INSIDE)
+    for var, m in ev["table5"].items():
+        paper = PAPER_TABLE5.get(var, {})
+        ours = {k: _count(m.get(k)) for k in keys}
+        p5 = {
+            "suction_runs": _count(paper.get("suction")),
+            "congestion_runs": _count(paper.get("congestion")),
+        }
+        t5[var] = {"ours": ours, "paper": p5, "difference": {k: ours[k] - p5[k] for k in T5_KEYS}}
+    return t5
+
+
+def _other_tuning(root: Path) -> dict[str, Any] | None:
+    """Table V and the tuning counts of the evaluation under the other speed tuning (the evaluate
+    stage's DIR/evaluate/<tuning>/), None where it was not run."""
+    for name in ("paper", "clinical"):
+        f = root / "evaluate" / name / "results.json"
+        if f.is_file():
+            ev = json.loads(f.read_text(encoding="utf-8"))
+            return {
+                "tuning_rule": name,
+                "table5": _table5_of(ev),
+                "tuning": _tuning(ev.get("patients", [])),
+                "screening": _screening(ev),
+            }
+    return None
+
+
+def _screening(ev: dict[str, Any]) -> dict[str, Any] | None:
+    """The test cohort's draw (`lvadcore.screening.Screening.to_dict`) without its per-draw lists."""
+    sc = ev.get("config", {}).get("screening")
+    if not sc:
+        return None
+    return {k: v for k, v in sc.items() if k not in ("accepted_draws", "rejected_draws")}
+
+
 def tables(root: Path) -> dict[str, Any]:
     """table3, table4, table5 and the speed difference: ours, the paper's and ours - paper."""
     cv = json.loads((root / "cv" / "cv.json").read_text(encoding="utf-8"))
@@ -99,22 +141,14 @@ def tables(root: Path) -> dict[str, Any]:
         sc: {"n": int(_f(m.get("n"))), **_compare(m, PAPER_TABLE4.get(sc, {}), KEYS)}
         for sc, m in ev["table4"].items()
     }
-    t5 = {}
-    for var, m in ev["table5"].items():
-        paper = PAPER_TABLE5.get(var, {})
-        keys = ("runs", "runs_ok", *T5_KEYS, "suction_beats", "congestion_beats", *T5_INSIDE)
-        ours = {k: _count(m.get(k)) for k in keys}
-        p5 = {
-            "suction_runs": _count(paper.get("suction")),
-            "congestion_runs": _count(paper.get("congestion")),
-        }
-        t5[var] = {"ours": ours, "paper": p5, "difference": {k: ours[k] - p5[k] for k in T5_KEYS}}
     return {
         "table3": t3,
         "table4": t4,
-        "table5": t5,
+        "table5": _table5_of(ev),
         "speed_difference": ev["speed_difference"],
+        "screening": _screening(ev),
         "tuning": _tuning(ev.get("patients", [])),
+        "table5_other": _other_tuning(root),
     }
 
 
@@ -132,6 +166,47 @@ def _tuning(patients: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def _screening_note(sc: dict[str, Any] | None) -> list[tuple[str, str]]:
+    """The sentence before Table V on how the test cohort was drawn."""
+    if not sc:
+        return []
+    if sc["tuning"] == "paper":
+        return [("p", f"Speed tuning `paper` (the printed rule): all {sc['accepted']} drawn patients kept.")]
+    band = sc.get("band") or [math.nan, math.nan]
+    why = ", ".join(f"{r} {n}" for r, n in sc["rejections"].items() if n) or "none"
+    return [
+        (
+            "p",
+            f"Speed tuning `clinical`: a test patient is admitted when a tuning-grid speed puts them "
+            f"inside the CO/MAP box with preload {band[0]:g}-{band[1]:g} mmHg. {sc['drawn']} draws, "
+            f"{sc['accepted']} accepted, {sc['rejected']} rejected ({why}).",
+        )
+    ]
+
+
+def _other_table5(other: dict[str, Any] | None) -> list[Block]:
+    """Table V on the same seed under the other speed tuning, with its count of unsafe starts."""
+    if not other:
+        return []
+    name = other["tuning_rule"]
+    t = other["tuning"]
+    unsafe = (
+        ""
+        if t["box_unsafe"] is None
+        else f" {t['box_unsafe']} of them have no speed inside the box that starts them within 0-20 mmHg."
+    )
+    return [
+        ("h3", f"Table V under the `{name}` speed tuning (same seed)"),
+        *_screening_note(other.get("screening")),
+        ("table", _table5(other["table5"])),
+        (
+            "p",
+            f"Of its {t['patients']} test patients, {t['target_outside']} start the controller with a "
+            f"target outside 0-20 mmHg.{unsafe}",
+        ),
+    ]
+
+
 def _tuning_note(tuning: dict[str, Any] | None) -> list[tuple[str, str]]:
     """The paragraph under Table V on the events that the speed tuning forces."""
     if not tuning or not tuning["patients"] or tuning["box_unsafe"] is None:
@@ -142,8 +217,7 @@ def _tuning_note(tuning: dict[str, Any] | None) -> list[tuple[str, str]]:
             f"Of the {tuning['patients']} test patients, {tuning['target_outside']} start the controller "
             f"with a target outside 0-20 mmHg, and {tuning['box_unsafe']} have no speed inside the CO/MAP "
             "box (on the tuning grid) that starts them within it: a preload controller holding the "
-            "target cannot avoid an event in their runs (README, \"Can the paper's tuning start every "
-            'patient safely?").',
+            "target cannot avoid an event in their runs (docs/model.md, assumption 23).",
         )
     ]
 
@@ -431,6 +505,7 @@ def _table5(t5: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
         "runs with congestion",
         "suction beats",
         "congestion beats",
+        "runs (beats) with inlet suction",
         "runs with target in 0-20 mmHg",
         "of those: suction, congestion",
     ]
@@ -442,6 +517,7 @@ def _table5(t5: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
             _cell(c, "congestion_runs"),
             _fmt(c["ours"]["suction_beats"]),
             _fmt(c["ours"]["congestion_beats"]),
+            f"{_fmt(c['ours']['inlet_suction_runs'])} ({_fmt(c['ours']['inlet_suction_beats'])})",
             _fmt(c["ours"]["runs_target_inside"]),
             ", ".join(_fmt(c["ours"][k]) for k in T5_INSIDE[1:]),
         ]
@@ -521,8 +597,16 @@ def blocks(
         ),
         ("table", _table4(t["table4"])),
         ("h2", "Table V: runs with suction (preload < 0 mmHg) or congestion (> 20 mmHg) after t_control"),
+        *_screening_note(t.get("screening")),
         ("table", _table5(t["table5"])),
+        (
+            "p",
+            "Inlet suction: beats in which the pump's inlet suction is active in the model (LV pressure "
+            f"below p_suc for at least {_core.INLET_SUCTION_MIN_S * 1e3:g} ms), which begins while "
+            "LVEDP is still positive; the paper's columns count preload < 0 mmHg.",
+        ),
         *_tuning_note(t.get("tuning")),
+        *_other_table5(t.get("table5_other")),
         ("p", f"Mean |speed(measured) - speed(estimated)| after t_control, rpm: {speed}."),
     ]
     ref = reference_info(records)

@@ -42,11 +42,14 @@ pub struct Beat {
     pub mpap: f64,
     /// Mean pump speed, rpm.
     pub speed_mean: f64,
+    /// Time in the beat with the pump's inlet suction active (LV pressure below `p_suc`, so the
+    /// suction resistance of `pump::suction_resistance` is engaged), s.
+    pub inlet_suction_s: f64,
 }
 
 impl Beat {
     /// Column names of [`Beat::to_row`], with units.
-    pub const COLUMNS: [(&'static str, &'static str); 18] = [
+    pub const COLUMNS: [(&'static str, &'static str); 19] = [
         ("index", "-"),
         ("t_onset", "s"),
         ("duration", "s"),
@@ -65,10 +68,11 @@ impl Beat {
         ("rap", "mmHg"),
         ("mpap", "mmHg"),
         ("speed_mean", "rpm"),
+        ("inlet_suction_s", "s"),
     ];
 
     #[must_use]
-    pub fn to_row(&self) -> [f64; 18] {
+    pub fn to_row(&self) -> [f64; 19] {
         [
             f64::from(self.index),
             self.t_onset,
@@ -88,7 +92,22 @@ impl Beat {
             self.rap,
             self.mpap,
             self.speed_mean,
+            self.inlet_suction_s,
         ]
+    }
+}
+
+/// A beat counts as an inlet-suction beat when the inlet suction is active (LV pressure below
+/// `p_suc`) for at least this long, s: one period of the 200 Hz sample clock, two steps of the
+/// default 2.5 ms scheme. Shorter engagements are grazes of the threshold that no flow monitor
+/// sampling at the pump's rate could see; a suction event of the model lasts tens of ms.
+pub const INLET_SUCTION_MIN_S: f64 = 0.005;
+
+impl Beat {
+    /// Whether the pump's inlet suction was active in this beat (see [`INLET_SUCTION_MIN_S`]).
+    #[must_use]
+    pub fn inlet_suction(&self) -> bool {
+        self.inlet_suction_s >= INLET_SUCTION_MIN_S - 1e-12
     }
 }
 
@@ -105,6 +124,7 @@ pub struct BeatTracker {
     s_rap: f64,
     s_mpap: f64,
     s_speed: f64,
+    s_suc: f64,
     count: u32,
 }
 
@@ -126,6 +146,7 @@ impl BeatTracker {
             b.rap = self.s_rap / w;
             b.mpap = self.s_mpap / w;
             b.speed_mean = self.s_speed / w;
+            b.inlet_suction_s = self.s_suc;
             Some(b)
         } else {
             None
@@ -160,6 +181,9 @@ impl BeatTracker {
         self.s_rap += h * d.p_ra;
         self.s_mpap += h * d.p_pa;
         self.s_speed += h * speed;
+        if d.r_suc > 0.0 {
+            self.s_suc += h;
+        }
         let c = &mut self.cur;
         c.esv = c.esv.min(v_lv);
         c.lvp_max = c.lvp_max.max(d.p_lv);

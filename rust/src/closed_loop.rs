@@ -13,7 +13,7 @@ use std::sync::Arc;
 
 use crate::beats::PeakDetector;
 use crate::cnn::{Cnn, Workspace};
-use crate::control::{clamp_to_band, Controller};
+use crate::control::Controller;
 use crate::error::{Error, Result};
 use crate::mfac::{CfdlMfac, CfdlSettings, FfdlMfac, FfdlSettings, Pi};
 use crate::sim::SampleObs;
@@ -421,12 +421,10 @@ impl Controller for PreloadController {
         }
     }
 
-    fn start(&mut self, _t: f64, speed: f64, target_preload: f64, band: Option<(f64, f64)>) {
+    fn start(&mut self, _t: f64, speed: f64, target_preload: f64) {
         let own = self.recent.iter().sum::<f64>() / 5.0;
         self.target = match self.target_source {
-            TargetSource::Feedback if self.n_recent >= 5 && own.is_finite() => {
-                clamp_to_band(own, band)
-            }
+            TargetSource::Feedback if self.n_recent >= 5 && own.is_finite() => own,
             _ => target_preload,
         };
         self.speed = speed;

@@ -8,21 +8,14 @@ use crate::sim::SampleObs;
 pub trait Controller: Send {
     /// Called at every sample from t = 0, before `update` (estimators warm up here).
     fn observe(&mut self, _obs: &SampleObs<'_>) {}
-    /// The controller takes over at `t` with `speed` (rpm) in force, the protocol's target preload
-    /// (mmHg) and its optional target band (mmHg): a controller that picks its own target (from its
-    /// feedback) clamps it into the band too (`clamp_to_band`).
-    fn start(&mut self, t: f64, speed: f64, target_preload: f64, target_band: Option<(f64, f64)>);
+    /// The controller takes over at `t` with `speed` (rpm) in force and the protocol's target
+    /// preload (mmHg).
+    fn start(&mut self, t: f64, speed: f64, target_preload: f64);
     /// Commanded speed (rpm) for the next sample interval, before the loop's limits are applied.
     /// `applied` is the speed actually applied over the previous interval (after limiting).
     fn update(&mut self, obs: &SampleObs<'_>, applied: f64) -> f64;
     /// Short name for results and logs.
     fn name(&self) -> &'static str;
-}
-
-/// `v` clamped into `band` (mmHg), or `v` without one.
-#[must_use]
-pub fn clamp_to_band(v: f64, band: Option<(f64, f64)>) -> f64 {
-    band.map_or(v, |(lo, hi)| v.clamp(lo, hi))
 }
 
 /// Keeps the speed in force at hand-over (the paper's constant-speed comparison).
@@ -32,7 +25,7 @@ pub struct ConstantSpeed {
 }
 
 impl Controller for ConstantSpeed {
-    fn start(&mut self, _t: f64, speed: f64, _target_preload: f64, _band: Option<(f64, f64)>) {
+    fn start(&mut self, _t: f64, speed: f64, _target_preload: f64) {
         self.speed = speed;
     }
 

@@ -6,14 +6,14 @@
 //! the last five beats. Candidates: a 100 rpm grid over the clinical range, then +/-50 and +/-25 rpm
 //! around the best. Selection: inside the box, the one closest to the target point (distance with
 //! CO in units of 1 L/min and MAP in units of 10 mmHg); if none is inside, the one nearest the box
-//! in the same units, flagged `in_box = false`. With the optional `preload_band`, speeds inside the
-//! box whose preload lies in the band come first (then the nearest to the band). With `band_first`
-//! as well, the band outranks the box: speeds whose preload is in the band come first (inside the
-//! box, then nearest to it), then the speed nearest to the band, so a patient whose preload is above
-//! the band at every speed inside the box gets a faster speed instead [ASSUMED, beyond the paper].
+//! in the same units, flagged `in_box = false`. With a `preload_band` (the clinical tuning, issue 36:
+//! 3-15 mmHg), speeds inside the box whose preload lies in the band come first, the closest to the
+//! target point among them; a patient with no such speed is not eligible for the test cohort and is
+//! replaced by the caller (`lvadcore.screening`), so the band never trades the box away
+//! [ASSUMED, beyond the paper: docs/model.md, assumption 23].
 
 use crate::beats::Beat;
-use crate::control::{clamp_to_band, Controller};
+use crate::control::Controller;
 use crate::error::{Error, Result};
 use crate::params::Params;
 use crate::pump::{SPEED_MAX_RPM, SPEED_MIN_RPM};
@@ -32,15 +32,9 @@ pub struct Protocol {
     pub map_range: (f64, f64),
     pub target: (f64, f64),
     pub grid_step: f64,
-    /// Optional preload band (mmHg) preferred among the speeds inside the box; `None` is the
-    /// paper's rule (CO/MAP only).
+    /// Preload band (mmHg) preferred among the speeds inside the box (the clinical tuning);
+    /// `None` is the paper's printed rule (CO/MAP only).
     pub preload_band: Option<(f64, f64)>,
-    /// With a `preload_band`: rank the band before the CO/MAP box (see the module doc); `false` is
-    /// the box first. No effect without a band.
-    pub band_first: bool,
-    /// Optional band (mmHg) the controller's target preload is clamped into; `None` is the
-    /// paper's rule (the mean of the last 5 beats before the controller, whatever its value).
-    pub target_band: Option<(f64, f64)>,
 }
 
 impl Default for Protocol {
@@ -54,8 +48,6 @@ impl Default for Protocol {
             target: (5.0, 80.0),
             grid_step: 100.0,
             preload_band: None,
-            band_first: false,
-            target_band: None,
         }
     }
 }
@@ -96,14 +88,13 @@ impl Protocol {
                 "finite, 10 <= step <= 1000 rpm",
             ));
         }
-        for (name, band) in [
-            ("preload_band", self.preload_band),
-            ("target_band", self.target_band),
-        ] {
-            if let Some((lo, hi)) = band {
-                if !(lo.is_finite() && hi.is_finite() && lo < hi) {
-                    return Err(Error::invalid(name, lo, "finite lower < upper bound, mmHg"));
-                }
+        if let Some((lo, hi)) = self.preload_band {
+            if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+                return Err(Error::invalid(
+                    "preload_band",
+                    lo,
+                    "finite lower < upper bound, mmHg",
+                ));
             }
         }
         for (name, (lo, hi)) in [("co_range", self.co_range), ("map_range", self.map_range)] {
@@ -127,21 +118,17 @@ impl Protocol {
     }
 
     /// The tuning's sort key of a candidate (lower is better; compared lexicographically).
-    fn rank(&self, k: &Candidate) -> [f64; 5] {
+    fn rank(&self, k: &Candidate) -> [f64; 3] {
         let (dt, db) = self.distances(k.co, k.map);
-        let outside = |d: f64| if d > 0.0 { 1.0 } else { 0.0 };
-        // Optional clinical refinement: the distance (mmHg) of the preload to the band.
+        // The clinical tuning: the distance (mmHg) of the preload to the band.
         let dp = self
             .preload_band
             .map(|(lo, hi)| (lo - k.preload).max(k.preload - hi).max(0.0));
         match dp {
-            // Band first: in the band (inside the box by the paper's rule, then nearest to the
-            // box), then nearest to the band.
-            Some(dp) if self.band_first => [outside(dp), dp, outside(db), db, dt],
-            _ if db > 0.0 => [2.0, db, 0.0, 0.0, 0.0],
+            _ if db > 0.0 => [2.0, db, 0.0],
             // Inside the box: in the band first, then the paper's closest-to-target rule.
-            Some(dp) => [outside(dp), dp, dt, 0.0, 0.0],
-            None => [0.0, dt, 0.0, 0.0, 0.0],
+            Some(dp) => [if dp > 0.0 { 1.0 } else { 0.0 }, dp, dt],
+            None => [0.0, dt, 0.0],
         }
     }
 }
@@ -268,11 +255,8 @@ pub struct ProtocolSpeed<'a> {
     started: bool,
     recent: Vec<f64>,
     applied: f64,
-    /// Target preload (mean of the last 5 beats before the controller starts, clamped into
-    /// `target_band` if one is set), mmHg.
+    /// Target preload: the mean of the last 5 beats before the controller starts, mmHg.
     pub target_preload: f64,
-    /// The paper's rule value, before any clamp, mmHg.
-    pub rule_target: f64,
     /// Commands outside the range that were limited.
     pub limited: u64,
 }
@@ -287,7 +271,6 @@ impl<'a> ProtocolSpeed<'a> {
             recent: Vec::with_capacity(8),
             applied: 0.0,
             target_preload: f64::NAN,
-            rule_target: f64::NAN,
             limited: 0,
         }
     }
@@ -313,11 +296,9 @@ impl SpeedSource for ProtocolSpeed<'_> {
         }
         if !self.started {
             self.started = true;
-            self.rule_target = self.recent.iter().sum::<f64>() / self.recent.len().max(1) as f64;
-            let band = self.protocol.target_band;
-            self.target_preload = clamp_to_band(self.rule_target, band);
+            self.target_preload = self.recent.iter().sum::<f64>() / self.recent.len().max(1) as f64;
             self.controller
-                .start(obs.t, self.applied, self.target_preload, band);
+                .start(obs.t, self.applied, self.target_preload);
         }
         let cmd = self.controller.update(obs, self.applied);
         let lim = if cmd.is_finite() {
@@ -339,8 +320,6 @@ pub struct ProtocolOutput {
     pub sim: SimOutput,
     pub tuning: Tuning,
     pub target_preload: f64,
-    /// The target by the paper's rule (equal to `target_preload` without a `target_band`).
-    pub rule_target: f64,
     pub limited: u64,
     pub controller: &'static str,
 }
@@ -369,7 +348,6 @@ pub fn run_protocol(
     Ok(ProtocolOutput {
         sim,
         target_preload: source.target_preload,
-        rule_target: source.rule_target,
         limited: source.limited,
         tuning,
         controller: name,
@@ -423,38 +401,18 @@ mod tests {
     }
 
     #[test]
-    fn band_first_leaves_the_box_for_the_band() {
+    fn band_inside_the_box_prefers_the_band_then_the_target_point() {
         let p = Protocol {
-            preload_band: Some((4.0, 16.0)),
-            band_first: true,
+            preload_band: Some((3.0, 15.0)),
             ..Protocol::default()
         };
-        assert_eq!(best(&p, &congested()), 3);
-        // With an in-band speed inside the box, band first picks as the box-first rule does.
+        // Two speeds in the box and the band: the one closer to the target point (5, 80) wins.
         let mut c = congested();
         c.push(cand(2500.0, 5.5, 84.0, 15.0));
-        c.push(cand(2550.0, 5.6, 85.0, 15.5));
+        c.push(cand(2550.0, 5.6, 85.0, 14.5));
         assert_eq!(best(&p, &c), 5);
-        let box_first = Protocol {
-            band_first: false,
-            ..p
-        };
-        assert_eq!(best(&box_first, &c), 5);
-        // No speed in the band at all: the nearest to the band, in or out of the box.
-        let none: Vec<Candidate> = congested()
-            .into_iter()
-            .map(|k| cand(k.speed, k.co, k.map, k.preload + 10.0))
-            .collect();
-        assert_eq!(best(&p, &none), 4);
-        assert_eq!(best(&box_first, &none), 2);
-    }
-
-    #[test]
-    fn band_first_without_a_band_is_the_paper_rule() {
-        let p = Protocol {
-            band_first: true,
-            ..Protocol::default()
-        };
-        assert_eq!(best(&p, &congested()), 1);
+        // Outside the box stays last, even in the band.
+        let out = vec![cand(2800.0, 6.4, 91.0, 14.0), cand(2600.0, 5.8, 86.0, 18.0)];
+        assert_eq!(best(&p, &out), 1);
     }
 }

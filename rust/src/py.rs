@@ -224,7 +224,6 @@ fn protocol_to_dict(py: Python<'_>, out: ProtocolOutput) -> PyResult<Bound<'_, P
     let d = output_to_dict(py, out.sim)?;
     d.set_item("tuning", tuning)?;
     d.set_item("target_preload", out.target_preload)?;
-    d.set_item("rule_target_preload", out.rule_target)?;
     d.set_item("limited", out.limited)?;
     d.set_item("controller", out.controller)?;
     Ok(d)
@@ -601,8 +600,6 @@ fn protocol_from_dict(d: &Bound<'_, PyDict>) -> PyResult<Protocol> {
         target: get(d, "target", Some(def.target))?,
         grid_step: get(d, "grid_step", Some(def.grid_step))?,
         preload_band: get(d, "preload_band", Some(def.preload_band))?,
-        band_first: get(d, "band_first", Some(def.band_first))?,
-        target_band: get(d, "target_band", Some(def.target_band))?,
     })
 }
 
@@ -1104,6 +1101,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("DEFAULT_DT", sim::DEFAULT_DT)?;
     m.add("DEFAULT_SCHEME", sim::DEFAULT_SCHEME.name())?;
     m.add("DEFAULT_FS", sim::DEFAULT_FS)?;
+    m.add("INLET_SUCTION_MIN_S", crate::beats::INLET_SUCTION_MIN_S)?;
     m.add("DEFAULT_U_SCALE", DEFAULT_U_SCALE)?;
     m.add(
         "KERNELS",

@@ -1,5 +1,5 @@
-"""Argument helpers shared by the subcommands: the patient options, `--set name=value` and the
-protocol's optional preload bands, the cohorts' factor shape."""
+"""Argument helpers shared by the subcommands: the patient options, `--set name=value`, the paper
+protocol's times and tuning, the cohorts' factor shape."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import argparse
 
 from lvadcore.errors import FormatError, InvalidValueError
 from lvadcore.patient import Patient
+from lvadcore.protocol import TUNINGS, Protocol
 
 
 def add_patient_arguments(parser: argparse.ArgumentParser) -> None:
@@ -33,47 +34,32 @@ def add_factor_shape_argument(parser: argparse.ArgumentParser | argparse._Argume
     )
 
 
-def add_band_arguments(parser: argparse.ArgumentParser, default: str | None = None) -> None:
-    """`--tune-preload-band` and `--target-band`: off by default (the paper's rules), or both
-    `default` (e.g. "4,16"); the value `off` turns a band off."""
-    why = "off, the paper's rule" if default is None else f"{default}; off: the paper's rule"
-    parser.add_argument(
-        "--tune-preload-band",
-        metavar="LO,HI",
-        default=default,
-        help="optional clinical refinement of the speed tuning: among speeds inside the CO/MAP box "
-        f"prefer those whose preload (mmHg) is in LO..HI (default: {why})",
-    )
-    parser.add_argument(
-        "--tune-band-first",
-        action="store_true",
-        help="with --tune-preload-band: rank the preload band before the CO/MAP box, so a patient "
-        "whose preload is above the band at every speed inside the box is tuned faster (default: "
-        "the box first)",
-    )
-    parser.add_argument(
-        "--target-band",
-        metavar="LO,HI",
-        default=default,
-        help="optional: clamp the controller's target preload (mmHg) into LO..HI instead of holding "
-        f"whatever the last 5 beats before it gave (default: {why})",
+def add_protocol_arguments(parser: argparse.ArgumentParser) -> None:
+    """The paper protocol's times and `--tuning clinical|paper` (lvadcore.protocol, lvadcore.screening)."""
+    g = parser.add_argument_group("protocol (times in s; defaults are the paper's)")
+    for name, default in (("t-pump-on", 25.0), ("t-control", 50.0), ("t-scenario", 70.0), ("t-end", 120.0)):
+        g.add_argument(f"--{name}", type=float, default=default, metavar="S", help=f"({default:g})")
+    g.add_argument(
+        "--tuning",
+        choices=TUNINGS,
+        default="clinical",
+        help="how test patients start: 'clinical' (default) admits only patients with a speed inside "
+        "the CO/MAP box whose preload is 3-15 mmHg, tuned among those speeds, and replaces the other "
+        "draws by further draws of the seed; 'paper' is the printed rule (CO/MAP box alone, every draw "
+        "kept; docs/model.md, assumption 23)",
     )
 
 
-def parse_band(field: str, text: str | None) -> tuple[float, float] | None:
-    """`LO,HI` as two floats (their order is checked by `Protocol`), None for None or "off"."""
-    if text is None or text.strip().lower() == "off":
-        return None
-    try:
-        lo, hi = (float(x) for x in text.split(","))
-    except ValueError:
-        raise InvalidValueError(
-            f"invalid value for {field!r}: {text!r} (allowed: LO,HI in mmHg with LO < HI, or off)",
-            field,
-            repr(text),
-            "LO,HI in mmHg with LO < HI, or off",
-        ) from None
-    return (lo, hi)
+def protocol_from_args(args: argparse.Namespace) -> Protocol:
+    """The paper protocol of `add_protocol_arguments`' options."""
+    return Protocol(
+        kind="paper",
+        t_pump_on=args.t_pump_on,
+        t_control=args.t_control,
+        t_scenario=args.t_scenario,
+        t_end=args.t_end,
+        tuning=args.tuning,
+    )
 
 
 def parse_set(items: list[str]) -> dict[str, float]:

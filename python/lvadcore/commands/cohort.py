@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, Any
 from lvadcore.commands._common import add_factor_shape_argument
 from lvadcore.errors import InvalidValueError
 from lvadcore.generate import DESIGNS
+from lvadcore.protocol import TUNINGS
 
 if TYPE_CHECKING:
     from lvadcore.generate import Report
@@ -30,7 +31,11 @@ Protocols (times configurable with --t-*):
   paper     pump off 0..t_pump_on, constant speed tuned per patient so that CO is 4-6 L/min and MAP
             70-90 mmHg (closest to 5 L/min, 80 mmHg; nearest to the box and flagged when none
             qualifies), controller slot from t_control (constant speed for now), scenario at
-            t_scenario, end at t_end: patients x scenarios runs; --speeds is ignored.
+            t_scenario, end at t_end: patients x scenarios runs; --speeds is ignored. Under
+            --tuning clinical (the default) only patients with a speed inside the box whose preload
+            is 3-15 mmHg are admitted, tuned among those speeds; the other draws are replaced by the
+            next draws of the seed (the manifest's cohort.screening records them). --tuning paper:
+            every draw kept, tuned by CO and MAP alone.
 
 Scenarios: rising_pvr, falling_pvr, rising_svr, falling_svr, exercise, postural (Table II; steps,
 exercise and postural first order with --tau), plus those of --scenario-file; `all` = every one.
@@ -72,6 +77,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     g = parser.add_argument_group("runs")
     g.add_argument("--protocol", choices=("training", "paper"), default="training", help="default: training")
+    g.add_argument(
+        "--tuning",
+        choices=TUNINGS,
+        default="clinical",
+        help="paper protocol: which test patients are admitted and how their speed is tuned (default "
+        "clinical; see above)",
+    )
     g.add_argument(
         "--speeds",
         type=_floats,
@@ -153,7 +165,13 @@ def run(args: argparse.Namespace) -> int:
         names = ",".join(["all", *(s.name for s in extra)])
     chosen = sc.select(names, interp, extra)
     protocol = Protocol(
-        args.protocol, args.t_pump_on, args.t_control, args.t_scenario, args.t_end, dt=args.dt
+        args.protocol,
+        args.t_pump_on,
+        args.t_control,
+        args.t_scenario,
+        args.t_end,
+        dt=args.dt,
+        tuning=args.tuning,
     )
     speeds = args.speeds if args.speeds is not None else [2000.0, 2600.0, 3000.0, 3400.0]
     if args.protocol == "paper" and args.speeds is not None:
@@ -161,11 +179,6 @@ def run(args: argparse.Namespace) -> int:
             "lvadcore cohort: --speeds is ignored by the paper protocol (speed tuned per patient)",
             file=sys.stderr,
         )
-    cohort = make_cohort(args.patients, args.seed, args.spread, args.preset, args.factor_shape)
-    if args.disjoint_from:
-        from lvadcore.dataset import open_dataset
-
-        check_disjoint(open_dataset(args.disjoint_from).cohort(), cohort)
     if args.threads is not None and args.threads < 0:
         raise InvalidValueError(
             f"invalid value for '--threads': {args.threads} (allowed: >= 0, 0 = all cores)",
@@ -173,6 +186,24 @@ def run(args: argparse.Namespace) -> int:
             str(args.threads),
             ">= 0",
         )
+    if protocol.tuned and protocol.tuning == "clinical":
+        from lvadcore.screening import screen
+
+        cohort = screen(
+            args.patients,
+            args.seed,
+            protocol,
+            spread=args.spread,
+            preset=args.preset,
+            factor_shape=args.factor_shape,
+            threads=args.threads or None,
+        )[0]
+    else:
+        cohort = make_cohort(args.patients, args.seed, args.spread, args.preset, args.factor_shape)
+    if args.disjoint_from:
+        from lvadcore.dataset import open_dataset
+
+        check_disjoint(open_dataset(args.disjoint_from).cohort(), cohort)
     report = generate(
         cohort,
         chosen,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from lvadcore.commands._common import add_band_arguments, add_factor_shape_argument, parse_band
+from lvadcore.commands._common import add_factor_shape_argument, add_protocol_arguments, protocol_from_args
 
 NAME = "evaluate"
 HELP = "evaluate FFDL-MFAC with measured vs CNN-estimated preload on unseen patients (Tables IV-V, Fig. 4)"
@@ -57,10 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--preset", default="default", help="preset the cohort scales (default)")
     parser.add_argument("--spread", type=float, default=0.2, help="relative spread of each factor (0.2)")
     add_factor_shape_argument(parser)
-    g = parser.add_argument_group("protocol times (s; defaults are the paper's)")
-    for name, default in (("t-pump-on", 25.0), ("t-control", 50.0), ("t-scenario", 70.0), ("t-end", 120.0)):
-        g.add_argument(f"--{name}", type=float, default=default, metavar="S", help=f"({default:g})")
-    add_band_arguments(parser)
+    add_protocol_arguments(parser)
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--json", action="store_true", help="print results.json instead of the tables")
@@ -70,21 +67,11 @@ def run(args: argparse.Namespace) -> int:
     from lvadcore._core import DEFAULT_U_SCALE
     from lvadcore.control import ControllerConfig
     from lvadcore.evaluate import evaluate, paper_table4, paper_table5
-    from lvadcore.protocol import Protocol
 
     controller = ControllerConfig(
         update=args.update, u_scale=DEFAULT_U_SCALE if args.u_scale is None else args.u_scale
     )
-    protocol = Protocol(
-        kind="paper",
-        t_pump_on=args.t_pump_on,
-        t_control=args.t_control,
-        t_scenario=args.t_scenario,
-        t_end=args.t_end,
-        preload_band=parse_band("tune_preload_band", args.tune_preload_band),
-        band_first=args.tune_band_first,
-        target_band=parse_band("target_band", args.target_band),
-    )
+    protocol = protocol_from_args(args)
     ev = evaluate(
         args.model,
         n_patients=args.patients,

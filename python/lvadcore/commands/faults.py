@@ -5,12 +5,10 @@ from __future__ import annotations
 import argparse
 import json
 
-from lvadcore.commands._common import add_band_arguments, add_factor_shape_argument, parse_band
+from lvadcore.commands._common import add_factor_shape_argument, add_protocol_arguments, protocol_from_args
 
 NAME = "faults"
 HELP = "fault campaign: sensor/estimator faults x scenarios x patients against constant speed"
-#: The bands the campaign uses by default (mmHg): target clamp and tuning preference.
-SAFETY_BAND = "4,16"
 
 DESCRIPTION = """\
 Fault campaign of the sensorless FFDL-MFAC (CNN in the loop) with the safety supervisor. A fresh
@@ -63,29 +61,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--preset", default="default", help="preset the cohort scales (default)")
     parser.add_argument("--spread", type=float, default=0.2, help="relative spread of each factor (0.2)")
     add_factor_shape_argument(parser)
-    g = parser.add_argument_group("protocol times (s; defaults are the paper's)")
-    for name, default in (("t-pump-on", 25.0), ("t-control", 50.0), ("t-scenario", 70.0), ("t-end", 120.0)):
-        g.add_argument(f"--{name}", type=float, default=default, metavar="S", help=f"({default:g})")
-    # The campaign tests the safety configuration: both clinical bands on (docs/reliability.md).
-    add_band_arguments(parser, default=SAFETY_BAND)
+    add_protocol_arguments(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--json", action="store_true", help="print the summary and targets as JSON")
 
 
 def run(args: argparse.Namespace) -> int:
     from lvadcore.faults import SupervisorConfig, run_campaign
-    from lvadcore.protocol import Protocol
 
-    protocol = Protocol(
-        kind="paper",
-        t_pump_on=args.t_pump_on,
-        t_control=args.t_control,
-        t_scenario=args.t_scenario,
-        t_end=args.t_end,
-        preload_band=parse_band("tune_preload_band", args.tune_preload_band),
-        band_first=args.tune_band_first,
-        target_band=parse_band("target_band", args.target_band),
-    )
+    protocol = protocol_from_args(args)
     sup = SupervisorConfig() if args.slew is None else SupervisorConfig(slew_rpm_s=args.slew)
     camp = run_campaign(
         args.patients,
