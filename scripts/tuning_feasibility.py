@@ -13,7 +13,11 @@ for it. This script tunes a large cohort (the speed tuning only, no scenario) an
   SD, range and the share below 0 and above 20 mmHg;
 * which Table I factors carry the target's spread: a least-squares fit of the target on the 43
   factors, each factor's share of the variance (coefficient^2 x the factor's variance / the
-  target's variance) and the fit's R^2.
+  target's variance) and the fit's R^2;
+* under the `clinical` tuning (the default of `lvadcore evaluate`, docs/model.md assumption 23): the
+  acceptance rate of the draws (a grid speed inside the box with preload 3-15 mmHg) with its 95 %
+  Wilson interval, the rejections by reason (`lvadcore.screening.REASONS`) and the distribution of
+  the accepted patients' targets (the tuned start's preload).
 
     python scripts/tuning_feasibility.py [--patients 600] [--seed 7] [--preset default]
         [--factor-shape A] [--cohort-size 30] [--threads 2] [--json FILE]
@@ -41,6 +45,7 @@ from lvadcore.batch import stream
 from lvadcore.cohort import Cohort, make_cohort, table1_names
 from lvadcore.evaluate import CONGESTION_MMHG, SUCTION_MMHG, box_preloads, safe_start
 from lvadcore.protocol import Protocol
+from lvadcore.screening import REASONS, ineligibility
 
 
 def draw(n: int, seed: int, preset: str, shape: float, spread: float = 0.2) -> tuple[Cohort, NDArray[Any]]:
@@ -93,6 +98,7 @@ def study(n: int, seed: int, preset: str, shape: float, cohort_size: int, thread
     r2, shares = variance_shares(factors[ids], target)
     top = dict(sorted(shares.items(), key=lambda kv: -kv[1])[:8])
     return {
+        **clinical(cohort, threads),
         "patients": n,
         "seed": seed,
         "preset": preset,
@@ -117,6 +123,31 @@ def study(n: int, seed: int, preset: str, shape: float, cohort_size: int, thread
     }
 
 
+def clinical(cohort: Cohort, threads: int) -> dict[str, Any]:
+    """The clinical tuning over every draw of `cohort`: acceptance, rejections by reason, targets."""
+    proto = Protocol(kind="paper", tuning="clinical")
+    reasons = dict.fromkeys(REASONS, 0)
+    targets = []
+    for _i, res, _err in stream([proto.tune_job(cohort.params(p)) for p in range(cohort.n)], threads):
+        why = "tuning failed" if res is None else ineligibility(res, proto, proto.preload_band)
+        if why is None:
+            targets.append(float(res["preload"]))
+        else:
+            reasons[why] += 1
+    t = np.array(targets)
+    lo, hi = wilson(len(t), cohort.n)
+    pct = np.percentile(t, [5, 25, 50, 75, 95]) if len(t) else np.full(5, math.nan)
+    return {
+        "clinical_accepted": len(t),
+        "clinical_acceptance": len(t) / cohort.n,
+        "clinical_acceptance_95": [lo, hi],
+        "clinical_rejections": reasons,
+        "clinical_target_mean": float(t.mean()) if len(t) else math.nan,
+        "clinical_target_sd": float(t.std()) if len(t) else math.nan,
+        "clinical_target_percentiles_5_25_50_75_95": [float(x) for x in pct],
+    }
+
+
 def report(r: dict[str, Any]) -> str:
     lines = [
         f"{r['patients']} patients (seed {r['seed']}, preset {r['preset']}, factors "
@@ -131,6 +162,13 @@ def report(r: dict[str, Any]) -> str:
         f"above 20: {100 * r['target_above_20']:.1f} %",
         f"linear fit on the 43 factors: R^2 {r['linear_r2']:.3f}; variance shares: "
         + ", ".join(f"{k} {v:.3f}" for k, v in r["variance_shares"].items()),
+        f"clinical tuning: {r['clinical_accepted']} of {r['patients']} draws accepted "
+        f"({100 * r['clinical_acceptance']:.1f} %, 95 % {100 * r['clinical_acceptance_95'][0]:.1f}-"
+        f"{100 * r['clinical_acceptance_95'][1]:.1f} %); rejected: "
+        + (", ".join(f"{k} {v}" for k, v in r["clinical_rejections"].items() if v) or "none"),
+        f"clinical targets: mean {r['clinical_target_mean']:.2f}, SD {r['clinical_target_sd']:.2f} mmHg; "
+        "5/25/50/75/95th percentiles "
+        + " / ".join(f"{x:.2f}" for x in r["clinical_target_percentiles_5_25_50_75_95"]),
     ]
     return "\n".join(lines)
 

@@ -169,8 +169,8 @@ def _tuned_candidate(res: dict[str, Any]) -> tuple[float, float]:
 
 def test_clinical_tuning_picks_inside_the_box_and_the_band() -> None:
     # Under the clinical tuning the tuned speed is inside the CO/MAP box with preload in 3-15 mmHg
-    # whenever a grid speed is, the closest to the target point among those; the paper's rule
-    # ignores the preload. Patient 2 of seed 1001 is in the box only above the band (ineligible),
+    # whenever a grid speed is, the one with the preload nearest 9 mmHg among those (the most
+    # margin to both hazards); the paper's rule ignores the preload. Patient 2 of seed 1001 is in the box only above the band (ineligible),
     # patient 0 has speeds inside both.
     cohort = make_cohort(3, seed=1001)
     clinical, paper = Protocol(kind="paper"), Protocol(kind="paper", tuning="paper")
@@ -181,8 +181,7 @@ def test_clinical_tuning_picks_inside_the_box_and_the_band() -> None:
         rows = np.asarray(res["candidates"])
         co, mp, p = rows[:, 1], rows[:, 2], rows[:, 3]
         ok = (co >= 4.0) & (co <= 6.0) & (mp >= 70.0) & (mp <= 90.0) & (p >= 3.0) & (p <= 15.0)
-        dist = np.hypot(co - 5.0, (mp - 80.0) / 10.0)
-        assert speed == rows[ok][np.argmin(dist[ok]), 0]
+        assert speed == rows[ok][np.argmin(np.abs(p[ok] - 9.0)), 0]
     res = _core.run_job(clinical.tune_job(cohort.params(2)))
     plain = _core.run_job(paper.tune_job(cohort.params(2)))
     assert res["in_box"] and _tuned_candidate(res)[1] > 15.0  # nothing better inside the box

@@ -429,12 +429,14 @@ class Dataset:
         return run_path(self.root, run_id)
 
     def cohort(self) -> Cohort:
-        """The virtual patients of this dataset (parameter values, seed, spread and preset)."""
+        """The virtual patients of this dataset (parameter values, seed, spread, preset and, for a
+        test cohort drawn under the clinical tuning, its screening record)."""
         from lvadcore.cohort import Cohort
 
         cfg = self.manifest["config"]["cohort"]
         vals = self.patients.drop(columns="patient_id").to_numpy(dtype=np.float64)
-        return Cohort(vals, cfg["seed"], cfg["spread"], cfg["preset"], float(cfg.get("factor_shape", 1.0)))
+        shape = float(cfg.get("factor_shape", 1.0))
+        return Cohort(vals, cfg["seed"], cfg["spread"], cfg["preset"], shape, cfg.get("screening"))
 
     def waveform(self, run_id: int, name: str) -> NDArray[np.float32]:
         """One stored waveform of one run (one of `WAVEFORMS`)."""

@@ -7,10 +7,11 @@
 //! around the best. Selection: inside the box, the one closest to the target point (distance with
 //! CO in units of 1 L/min and MAP in units of 10 mmHg); if none is inside, the one nearest the box
 //! in the same units, flagged `in_box = false`. With a `preload_band` (the clinical tuning, issue 36:
-//! 3-15 mmHg), speeds inside the box whose preload lies in the band come first, the closest to the
-//! target point among them; a patient with no such speed is not eligible for the test cohort and is
-//! replaced by the caller (`lvadcore.screening`), so the band never trades the box away
-//! [ASSUMED, beyond the paper: docs/model.md, assumption 23].
+//! 3-15 mmHg), speeds inside the box whose preload lies in the band come first, and among them the
+//! one whose preload is nearest the band's centre (the most margin to suction and to congestion),
+//! then the closest to the target point; a patient with no such speed is not eligible for the test
+//! cohort and is replaced by the caller (`lvadcore.screening`), so the band never trades the box
+//! away [ASSUMED, beyond the paper: docs/model.md, assumption 23].
 
 use crate::beats::Beat;
 use crate::control::Controller;
@@ -118,17 +119,19 @@ impl Protocol {
     }
 
     /// The tuning's sort key of a candidate (lower is better; compared lexicographically).
-    fn rank(&self, k: &Candidate) -> [f64; 3] {
+    fn rank(&self, k: &Candidate) -> [f64; 4] {
         let (dt, db) = self.distances(k.co, k.map);
-        // The clinical tuning: the distance (mmHg) of the preload to the band.
-        let dp = self
-            .preload_band
-            .map(|(lo, hi)| (lo - k.preload).max(k.preload - hi).max(0.0));
-        match dp {
-            _ if db > 0.0 => [2.0, db, 0.0],
-            // Inside the box: in the band first, then the paper's closest-to-target rule.
-            Some(dp) => [if dp > 0.0 { 1.0 } else { 0.0 }, dp, dt],
-            None => [0.0, dt, 0.0],
+        match self.preload_band {
+            _ if db > 0.0 => [2.0, db, 0.0, 0.0],
+            // The clinical tuning, inside the box: in the band first (else nearest to it), then the
+            // preload nearest the band's centre (the most margin to both edges), then the paper's
+            // closest-to-target rule.
+            Some((lo, hi)) => {
+                let dp = (lo - k.preload).max(k.preload - hi).max(0.0);
+                let centre = (k.preload - 0.5 * (lo + hi)).abs();
+                [if dp > 0.0 { 1.0 } else { 0.0 }, dp, centre, dt]
+            }
+            None => [0.0, dt, 0.0, 0.0],
         }
     }
 }
@@ -401,16 +404,20 @@ mod tests {
     }
 
     #[test]
-    fn band_inside_the_box_prefers_the_band_then_the_target_point() {
+    fn band_inside_the_box_prefers_the_band_centre_then_the_target_point() {
         let p = Protocol {
             preload_band: Some((3.0, 15.0)),
             ..Protocol::default()
         };
-        // Two speeds in the box and the band: the one closer to the target point (5, 80) wins.
+        // Two speeds in the box and the band: the preload nearer 9 mmHg wins, though the other
+        // is closer to the target point (5, 80).
         let mut c = congested();
-        c.push(cand(2500.0, 5.5, 84.0, 15.0));
-        c.push(cand(2550.0, 5.6, 85.0, 14.5));
-        assert_eq!(best(&p, &c), 5);
+        c.push(cand(2500.0, 5.0, 80.0, 14.0));
+        c.push(cand(2550.0, 5.6, 85.0, 11.0));
+        assert_eq!(best(&p, &c), 6);
+        // Equal margins: the closer to the target point.
+        c.push(cand(2560.0, 5.4, 84.0, 7.0));
+        assert_eq!(best(&p, &c), 7);
         // Outside the box stays last, even in the band.
         let out = vec![cand(2800.0, 6.4, 91.0, 14.0), cand(2600.0, 5.8, 86.0, 18.0)];
         assert_eq!(best(&p, &out), 1);

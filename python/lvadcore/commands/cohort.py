@@ -219,6 +219,10 @@ def run(args: argparse.Namespace) -> int:
     )
     fig = fidelity(args.out)
     _print(report, fig, protocol.t_pump_on)
+    if cohort.screening is not None:
+        sc = cohort.screening
+        why = ", ".join(f"{r} {n}" for r, n in sc["rejections"].items() if n) or "none"
+        print(f"clinical tuning: {sc['accepted']} of {sc['drawn']} draws admitted; rejected: {why}")
     if args.figures:
         from lvadcore.cohort_plots import write_figures
 
