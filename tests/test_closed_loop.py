@@ -170,8 +170,8 @@ def _tuned_candidate(res: dict[str, Any]) -> tuple[float, float]:
 def test_clinical_tuning_picks_inside_the_box_and_the_band() -> None:
     # Under the clinical tuning the tuned speed is inside the CO/MAP box with preload in 3-15 mmHg
     # whenever a grid speed is, the one with the preload nearest 9 mmHg among those (the most
-    # margin to both hazards); the paper's rule ignores the preload. Patient 2 of seed 1001 is in the box only above the band (ineligible),
-    # patient 0 has speeds inside both.
+    # margin to both hazards); the paper's rule ignores the preload. Patient 2 of seed 1001 is in
+    # the box only above the band (ineligible), patients 0 and 1 have speeds inside both.
     cohort = make_cohort(3, seed=1001)
     clinical, paper = Protocol(kind="paper"), Protocol(kind="paper", tuning="paper")
     for pid in (0, 1):
