@@ -28,8 +28,6 @@ GUIDE_PAGES = [README] + [
     ROOT / "docs" / f
     for f in ("cli.md", "estimator.md", "evaluation.md", "reproduce.md", "reliability.md", "benchmarks.md")
 ]
-# Flags not yet in the parser: `--tuning clinical|paper` of evaluate/faults (until issue 36 lands).
-PENDING_FLAGS = {"--tuning"}
 
 FENCE = re.compile(r"^```([A-Za-z]*)\n(.*?)^```", flags=re.S | re.M)
 
@@ -132,17 +130,9 @@ def test_cli_command_lines_parse(line: str, args: list[str]) -> None:
     assert args and args[0] in parsers, f"{line}: no subcommand {args[:1]} (known: {sorted(parsers)})"
     sub = parsers[args[0]]
     rest: list[str] = []
-    skip_value = False
     for tok in args[1:]:
-        if skip_value:
-            skip_value = False
-            continue
         flag = tok.split("=", 1)[0]
         if flag.startswith("--") and flag not in sub._option_string_actions:
-            # until issue 36 lands: `--tuning clinical|paper` is documented before the parser has it
-            if flag in PENDING_FLAGS:
-                skip_value = "=" not in tok
-                continue
             pytest.fail(f"{line}: `lvadcore {args[0]}` has no flag {flag}")
         rest.append(tok)
     try:
