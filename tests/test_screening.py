@@ -171,3 +171,17 @@ def test_inlet_suction_time_per_beat_against_the_lv_pressure() -> None:
     # At 2600 rpm the LV pressure stays above p_suc: no beat is flagged.
     low = simulate(Patient("default"), 2600.0, 60.0).beats.tail(10)
     assert (low["inlet_suction_s"] == 0).all()
+
+
+def test_paper_tuning_reproduces_the_earlier_table5_on_seed_1001() -> None:
+    # `--tuning paper` is the tuning evaluate had before the clinical rule: seed 1001 with the
+    # shipped CNN gave 17 / 48, 18 / 49 and 21 / 53 runs with suction / congestion and Table IV
+    # RMSE 0.839 mmHg (docs/results/2026-12-24-table5-clinical-tuning.md).
+    ev = evaluate(n_patients=30, seed=1001, protocol=PAPER, threads=2, progress=False, figures=False)
+    got = {
+        v: (int(ev.table5.loc[v, "suction_runs"]), int(ev.table5.loc[v, "congestion_runs"]))
+        for v in ev.table5.index
+    }
+    assert got == {"measured": (17, 48), "estimated": (18, 49), "constant": (21, 53)}
+    assert float(ev.table4.loc["all", "rmse"]) == pytest.approx(0.8393, abs=5e-4)
+    assert ev.config["screening"]["tuning"] == "paper" and ev.config["screening"]["drawn"] == 30
