@@ -1,7 +1,9 @@
 """Benchmark: wall time and real-time factor of a 120 s closed-loop run (paper protocol, falling
 SVR, nominal patient, tuned speed given) with the CNN in the loop, and with measured feedback and
 constant speed for comparison. Targets: <= 100 ms (issue 5) and <= 50 ms (issue 8) on one core.
-Prints figures only; never asserts on time. `--model` may be an ensemble file (e.g. the fold
+A user-written Python controller (`lvadcore.run`'s `controller=`, here one that holds the speed)
+runs in the same loop, and its cost per beat is printed: its run's time less constant speed's, over
+its calls. Prints figures only; never asserts on time. `--model` may be an ensemble file (e.g. the fold
 ensemble of `lvadcore reproduce`), whose members all run at each beat. `--kernels` picks the CNN's
 instruction set; `--compare-kernels` adds the per-sample CNN run with every other set this CPU runs.
 The cases take turns within each repeat, so the host's load falls on all of them alike.
@@ -29,6 +31,13 @@ from lvadcore.errors import LvadError
 from lvadcore.export import DEFAULT_MODEL, model_identity, short_identity
 from lvadcore.protocol import Protocol
 from lvadcore.scenarios import table2
+
+
+class HoldSpeed:
+    """The cheapest Python controller: it keeps the speed in force (the constant law in Python)."""
+
+    def step(self, t: float, preload: float, target: float, speed: float) -> float:
+        return speed
 
 
 def job(params: list[float], tuned: float, cfg: ControllerConfig, proto: Protocol) -> dict[str, Any]:
@@ -72,6 +81,8 @@ def main() -> None:
             ControllerConfig(feedback="cnn", model=str(model), kernels=args.kernels, update="beat"),
         ),
         ("FFDL-MFAC, measured feedback", ControllerConfig()),
+        ("FFDL-MFAC, measured feedback, per beat", ControllerConfig(update="beat")),
+        ("Python controller (holds the speed), measured", ControllerConfig(law="custom", factory=HoldSpeed)),
         ("constant speed", ControllerConfig(law="constant")),
     ]
     if args.compare_kernels:
@@ -107,7 +118,13 @@ def main() -> None:
                 "repeats": args.repeats,
             }
         )
+    py = next(i for i, (label, _) in enumerate(cases) if label.startswith("Python controller"))
+    const = next(i for i, (label, _) in enumerate(cases) if label == "constant speed")
+    calls = jobs[py]["controller"]["callback"].calls / (args.repeats + 1)
+    per_beat_us = (rows[py]["median_ms"] - rows[const]["median_ms"]) * 1e3 / calls
     info = {
+        "python_controller_calls_per_run": calls,
+        "python_controller_us_per_beat": per_beat_us,
         "lvadcore": lvadcore.__version__,
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs",
         "python": platform.python_version(),
@@ -143,6 +160,10 @@ def main() -> None:
             f"{r['case']:46s} {r['median_ms']:10.1f} {r['min_ms']:8.1f} {r['max_ms']:8.1f} "
             f"{r['realtime_x']:12.0f} {r['cnn_calls']:10d}"
         )
+    print(
+        f"Python controller: {calls:.0f} calls per run, {per_beat_us:.1f} us per beat over constant speed "
+        "(the GIL taken, the call, the float back)"
+    )
     print("targets: <= 100 ms (issue 5), <= 50 ms (issue 8) for the CNN-feedback run")
 
 

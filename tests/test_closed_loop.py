@@ -79,9 +79,11 @@ def nominal_tuned() -> float:
     return float(_core.run_job(PAPER.tune_job(NOMINAL))["speed"])  # type: ignore[arg-type]
 
 
-# Falling SVR lowers preload below the target at every speed in range on the nominal patient: the
-# controller lowers the speed to 1800 rpm and stays there (the target is unreachable).
-AT_LIMIT = {"falling_svr": _core.SPEED_MIN_RPM}
+# Scenarios whose target the nominal patient cannot reach in 1800-4000 rpm (the speed then stays at
+# the limit). Under the paper's printed tuning the nominal patient started at a higher preload and
+# falling SVR drove the speed to 1800 rpm; under the clinical tuning (the default, target 11.1 mmHg
+# at 2650 rpm) every scenario's target is reachable.
+AT_LIMIT: dict[str, float] = {}
 
 
 def test_tracking_nominal_patient_every_scenario(nominal_tuned: float) -> None:
@@ -126,13 +128,17 @@ def test_measured_and_cnn_share_the_code_path_until_t_control(model: str, nomina
     assert len(paired) > 50 and all(t in onsets for t in paired[:, 1])
 
 
-def test_per_beat_update_changes_speed_once_per_beat(nominal_tuned: float) -> None:
+def test_per_beat_update_commands_once_per_beat(nominal_tuned: float) -> None:
+    # The law runs once per beat; its command is held until the next one while the supervisor's
+    # slew limit moves the applied speed toward it, so the speed turns at most once per beat.
     cfg = ControllerConfig(update="beat")
     (res,) = run_all([closed_loop_job(PAPER, NOMINAL, nominal_tuned, "rising_svr", cfg)])
     speed = res["channels"][CH["speed"], int(PAPER.t_control * FS) :]
-    changes = int((np.diff(speed) != 0).sum())
+    steps = np.diff(speed)
+    moving = steps[steps != 0]
+    turns = int((np.diff(np.sign(moving)) != 0).sum())
     beats_on = int((res["beats"][:, BC["t_onset"]] >= PAPER.t_control).sum())
-    assert 0 < changes <= beats_on + 1
+    assert len(moving) > beats_on and turns <= beats_on + 1
 
 
 def test_bad_controller_in_job_is_typed(tmp_path: Path) -> None:

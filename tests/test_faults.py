@@ -422,7 +422,8 @@ def test_a_failing_run_is_reported_and_the_rest_complete(
         out=tmp_path,
         progress=False,
     )
-    assert calls == [1, 3]  # one tuning, then the baseline and two faulted runs
+    # The screening's tuning batch (at least one draw per thread), then the baseline and two faulted runs.
+    assert len(calls) == 2 and calls[0] >= 1 and calls[1] == 3
     assert camp.failures == {"0/falling_svr/estimate_nan": "non-finite state at t = 61 s"}
     assert list(camp.runs["status"]) == ["ok", "failed"]
     assert camp.summary.loc["estimate_nan", "failed"] == 1 and camp.summary.loc["all", "runs_ok"] == 1

@@ -7,16 +7,25 @@
 
 from lvadcore import errors
 from lvadcore._core import __version__
+from lvadcore.control import ControllerConfig
+from lvadcore.evaluate import evaluate
+from lvadcore.loop import ClosedLoopResult, run
 from lvadcore.patient import Patient, parameter_table, presets
+from lvadcore.protocol import Protocol
 from lvadcore.result import SimulationResult
 from lvadcore.simulate import simulate
 
 __all__ = [
+    "ClosedLoopResult",
+    "ControllerConfig",
     "Patient",
+    "Protocol",
     "SimulationResult",
     "__version__",
     "errors",
+    "evaluate",
     "parameter_table",
     "presets",
+    "run",
     "simulate",
 ]

@@ -19,13 +19,14 @@ output by `u_scale` rpm per unit.
     >>> u = c.step(0.0, 1.0)
 
 `ControllerConfig` describes the controller of a `closed_loop` job (law, settings, feedback source,
-update rate, output scale) and checks every field before a batch starts.
+update rate, output scale) and checks every field before a batch starts. `law="custom"` puts a
+user-written Python controller in the same loop (`factory` makes one per run; see `lvadcore.loop`).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import MappingProxyType
@@ -36,11 +37,11 @@ from lvadcore._core import CfdlMfac, FfdlMfac, PiController
 from lvadcore._spec import as_real, is_real
 from lvadcore.errors import FormatError, InvalidValueError, UnknownNameError
 
-Law = Literal["ffdl", "cfdl", "pi", "constant"]
+Law = Literal["ffdl", "cfdl", "pi", "constant", "custom"]
 FeedbackSource = Literal["measured", "cnn"]
 UpdateRate = Literal["sample", "beat"]
 
-LAWS: tuple[Law, ...] = ("ffdl", "cfdl", "pi", "constant")
+LAWS: tuple[Law, ...] = ("ffdl", "cfdl", "pi", "constant", "custom")
 FEEDBACKS: tuple[FeedbackSource, ...] = ("measured", "cnn")
 UPDATES: tuple[UpdateRate, ...] = ("sample", "beat")
 #: CNN inference kernel sets (`_core.CnnModel`, in order of preference): "auto" is the fastest this
@@ -54,6 +55,7 @@ SETTINGS: Mapping[Law, tuple[str, ...]] = MappingProxyType(
         "cfdl": ("mu", "lambda", "eta", "eps", "phi1", "rho"),
         "pi": ("kp", "ki"),
         "constant": (),
+        "custom": (),
     }
 )
 _INT_KEYS = ("ly", "lu")
@@ -74,7 +76,7 @@ PAPER_FFDL: Mapping[str, Any] = MappingProxyType(
 )
 #: The name the closed loop reports for each law (result key "controller").
 REPORTED_NAME: Mapping[Law, str] = MappingProxyType(
-    {"ffdl": "ffdl-mfac", "cfdl": "cfdl-mfac", "pi": "pi", "constant": "constant"}
+    {"ffdl": "ffdl-mfac", "cfdl": "cfdl-mfac", "pi": "pi", "constant": "constant", "custom": "custom"}
 )
 
 
@@ -129,7 +131,8 @@ def _check_law(law: Law, settings: Mapping[str, Any]) -> None:
 class ControllerConfig:
     """The controller of a closed-loop run (the `controller` entry of a `_core` closed_loop job).
 
-    law       "ffdl" (default), "cfdl", "pi" or "constant" (the tuned speed kept, for contrast)
+    law       "ffdl" (default), "cfdl", "pi", "constant" (the tuned speed kept, for contrast) or
+              "custom": a Python controller made by `factory` for each run (`lvadcore.loop`)
     settings  the law's settings, keys in `SETTINGS[law]`; missing keys take the paper's values
     feedback  "measured" (LVEDP at each beat onset, an ideal sensor) or "cnn" (the estimate at each
               detected pump-flow peak from the weight file `model`)
@@ -137,7 +140,12 @@ class ControllerConfig:
               "avx2" or "portable"; a set this CPU lacks is refused here. The estimates of the sets
               agree within 2e-5 mmHg (fused multiply-add rounding), so the runs differ only in time.
     update    "sample" (every 5 ms sample, default) or "beat" (once per new preload value)
-    u_scale   rpm per unit of the law's output (default `_core.DEFAULT_U_SCALE`)
+    u_scale   rpm per unit of the law's output (default `_core.DEFAULT_U_SCALE`; a custom law
+              works in rpm)
+    factory   with law "custom" (called once per beat, whatever `update` says): a callable without
+              arguments (a class, say) returning a controller,
+              an object with `step(t, preload, target, speed) -> rpm` (and optionally
+              `reset(speed, preload)`), or a function of those four arguments
     """
 
     law: Law = "ffdl"
@@ -147,6 +155,7 @@ class ControllerConfig:
     kernels: str = "auto"
     update: UpdateRate = "sample"
     u_scale: float = _core.DEFAULT_U_SCALE
+    factory: Callable[[], Any] | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         _choice("control law", self.law, LAWS)
@@ -177,6 +186,21 @@ class ControllerConfig:
             clean.setdefault("phi1", [1.0] * n)
             clean.setdefault("rho", [0.05] * n)
         _check_law(self.law, clean)
+        if (self.law == "custom") != (self.factory is not None) or (
+            self.factory is not None and not callable(self.factory)
+        ):
+            raise InvalidValueError(
+                f"invalid value for 'factory': {self.factory!r} (allowed: a callable making the controller, "
+                "with law 'custom' only)",
+                "factory",
+                repr(self.factory),
+                "a callable with law 'custom'",
+            )
+        if self.factory is not None:
+            from lvadcore.loop import as_law
+
+            as_law(self.factory())  # refuse a factory that makes no controller before any batch
+            object.__setattr__(self, "update", "beat")  # a custom law is called once per beat
         object.__setattr__(self, "settings", MappingProxyType(clean))
         if not is_real(self.u_scale) or not (
             math.isfinite(float(self.u_scale)) and 1e-3 <= float(self.u_scale) <= 1e6
@@ -234,19 +258,28 @@ class ControllerConfig:
         if self.feedback == "cnn":
             d["model_path"] = self.model
             d["kernels"] = self.kernels
+        if self.factory is not None:
+            from lvadcore.loop import as_law
+
+            d["callback"] = as_law(self.factory())  # a fresh controller for each job
         return d
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready record of the configuration."""
         return {
             "law": self.law,
-            "settings": dict(self.job()["settings"]),
+            "settings": {k: list(v) if isinstance(v, list) else v for k, v in self.settings.items()},
             "feedback": self.feedback,
             "model": self.model,
             "kernels": self.kernels,
             "update": self.update,
             "u_scale": self.u_scale,
+            **({"factory": _qualname(self.factory)} if self.factory is not None else {}),
         }
+
+
+def _qualname(obj: object) -> str:
+    return f"{getattr(obj, '__module__', '?')}.{getattr(obj, '__qualname__', repr(obj))}"
 
 
 __all__ = [

@@ -414,7 +414,7 @@ def evaluate(
     seed: int = 1001,
     preset: str = "default",
     scenarios: str | Sequence[str] = "all",
-    controller: ControllerConfig | None = None,
+    controller: Any = None,
     protocol: Protocol | None = None,
     threads: int | None = None,
     out: str | Path | None = None,
@@ -431,7 +431,9 @@ def evaluate(
 
     `model` is the CNN weight file (default: the one shipped with lvadcore). `controller` sets the
     law, its settings, update rate and u_scale of both FFDL runs (its feedback is replaced by
-    measured and by the CNN). `protocol` defaults to the paper's (kind "paper": 25/50/70/120 s).
+    measured and by the CNN): a `ControllerConfig`, or a user-written controller's class (or a
+    function making one, or a function of (t, preload, target, speed); `lvadcore.loop`), made
+    afresh for every run. `protocol` defaults to the paper's (kind "paper": 25/50/70/120 s).
     The seed must differ from the training cohort's: from `train_data` (a training dataset
     directory, also checked for shared patients), else from the dataset the model's train_info
     names when it exists, plus `train_seed`; with none of these the project's training seed 1.
@@ -442,7 +444,9 @@ def evaluate(
     t0 = time.perf_counter()
     _check_args(n_patients, threads)
     proto = paper_protocol(protocol)
-    base_cfg = controller or ControllerConfig()
+    from lvadcore.loop import per_run_config
+
+    base_cfg = per_run_config(controller)
     model_path = Path(model) if model is not None else DEFAULT_MODEL
     variants = {
         "measured": base_cfg.with_(feedback="measured", model=None),
@@ -490,8 +494,14 @@ def evaluate(
                     jobs.append(job)
         for i, res, err in stream(jobs, threads or 0, bar):
             p, sc_name, var = plan[i]
-            if res is None:
-                failed(p, sc_name, var, str(err))
+            law = jobs[i]["controller"].get("callback")
+            if res is None or getattr(law, "error", None) is not None:
+                why = (
+                    str(err)
+                    if res is None
+                    else f"the controller raised {type(law.error).__name__}: {law.error}"
+                )
+                failed(p, sc_name, var, why)
                 continue
             rows[(p, sc_name, var)] = reduce_run(
                 {"patient_id": p, "scenario": sc_name, "variant": var, "draw": screening.draws[p]},

@@ -29,8 +29,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from lvadcore import _core
-from lvadcore.batch import stream
+from lvadcore import _core, batch
 from lvadcore.cohort import Cohort, make_cohort
 from lvadcore.errors import IneligibleCohortError
 from lvadcore.protocol import Protocol
@@ -160,7 +159,7 @@ def screen(
         tuned: dict[int, dict[str, Any]] = {}
         jobs = [protocol.tune_job(cohort.params(p)) for p in pids]
         _grow(bar, len(jobs))
-        for i, res, err in stream(jobs, threads or 0, bar):
+        for i, res, err in batch.stream(jobs, threads or 0, bar):
             if res is not None:
                 tuned[pids[i]] = res
             else:
@@ -180,11 +179,11 @@ def screen(
         # A batch a little larger than what is missing (the acceptance rate is about 0.6) and at
         # least one job per thread; the draws beyond the n-th eligible are discarded unexamined.
         k = min(limit - nxt, max(math.ceil(need * 1.7), workers))
-        batch = list(range(nxt, nxt + k))
+        block = list(range(nxt, nxt + k))
         nxt += k
         outcome: dict[int, tuple[str | None, str]] = {}
         valid = []
-        for d in batch:
+        for d in block:
             try:
                 _core.validate_params(stream_cohort.params(d))
                 valid.append(d)
@@ -192,7 +191,7 @@ def screen(
                 outcome[d] = (INVALID, str(e))
         jobs = [protocol.tune_job(stream_cohort.params(d)) for d in valid]
         _grow(bar, len(jobs))
-        for i, res, err in stream(jobs, threads or 0, bar):
+        for i, res, err in batch.stream(jobs, threads or 0, bar):
             d = valid[i]
             if res is None:
                 outcome[d] = (TUNING_FAILED, str(err))
@@ -201,7 +200,7 @@ def screen(
                 outcome[d] = (why, "")
                 if why is None:
                     tunings[d] = res
-        for d in batch:
+        for d in block:
             if len(accepted) == n_patients:
                 break
             why, detail = outcome[d]

@@ -187,12 +187,15 @@ pub fn run_batch(jobs: &[Job], threads: usize, state: &Arc<BatchState>) -> Resul
             if state.cancel.load(Ordering::Relaxed) {
                 return;
             }
-            let r = std::panic::catch_unwind(|| run_job(job)).unwrap_or_else(|_| {
-                Err(Error::Simulation {
-                    time_s: f64::NAN,
-                    message: "internal error (Rust panic)".into(),
-                })
-            });
+            // A panic leaves nothing of the job reused: its result is this error and the job (a
+            // custom law inside it included) is only read.
+            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run_job(job)))
+                .unwrap_or_else(|_| {
+                    Err(Error::Simulation {
+                        time_s: f64::NAN,
+                        message: "internal error (Rust panic)".into(),
+                    })
+                });
             if let Ok(mut f) = state.finished.lock() {
                 f.push((i, r));
             }

@@ -30,6 +30,18 @@ pub enum Feedback {
     Cnn(Arc<Cnn>),
 }
 
+/// A control law defined outside the crate, such as a user-written Python controller (the bindings'
+/// `law = "custom"`). It works in rpm and mmHg, not in the laws' `u` and `y = -preload`: the loop
+/// calls `step` once per update with the held preload, the target and the speed applied over the
+/// previous interval, and applies the returned command (rpm) through the supervisor's limits. A
+/// non-finite command holds the speed.
+pub trait CustomLaw: Send + Sync + std::fmt::Debug {
+    /// The controller takes over, or recovers after a fallback, at `speed` rpm with `preload` mmHg.
+    fn reset(&self, speed: f64, preload: f64);
+    /// The speed command (rpm) at time `t` (s).
+    fn step(&self, t: f64, preload: f64, target: f64, speed: f64) -> f64;
+}
+
 /// The control law.
 #[derive(Debug, Clone)]
 pub enum Law {
@@ -37,6 +49,8 @@ pub enum Law {
     Cfdl(CfdlMfac),
     Pi(Pi),
     Constant,
+    /// A law from outside the crate, in rpm (`u_scale` 1).
+    Custom(Arc<dyn CustomLaw>),
 }
 
 impl Law {
@@ -54,15 +68,25 @@ impl Law {
             Law::Cfdl(c) => c.reset(u0, y0),
             Law::Pi(c) => c.reset(u0),
             Law::Constant => {}
+            Law::Custom(c) => c.reset(u0, -y0),
         }
     }
 
-    fn step(&mut self, y: f64, y_ref: f64, hold: f64) -> f64 {
+    /// The law's output at `t` for `y = -preload`, `y_ref = -target` and the output `hold` in force.
+    fn step(&mut self, t: f64, y: f64, y_ref: f64, hold: f64) -> f64 {
         match self {
             Law::Ffdl(c) => c.step(y, y_ref),
             Law::Cfdl(c) => c.step(y, y_ref),
             Law::Pi(c) => c.step(y, y_ref),
             Law::Constant => hold,
+            Law::Custom(c) => {
+                let u = c.step(t, -y, -y_ref, hold);
+                if u.is_finite() {
+                    u
+                } else {
+                    hold
+                }
+            }
         }
     }
 
@@ -70,7 +94,7 @@ impl Law {
         match self {
             Law::Ffdl(c) => c.override_last_output(u),
             Law::Cfdl(c) => c.override_last_output(u),
-            Law::Pi(_) | Law::Constant => {}
+            Law::Pi(_) | Law::Constant | Law::Custom(_) => {}
         }
     }
 
@@ -80,6 +104,7 @@ impl Law {
             Law::Cfdl(_) => "cfdl-mfac",
             Law::Pi(_) => "pi",
             Law::Constant => "constant",
+            Law::Custom(_) => "custom",
         }
     }
 }
@@ -141,6 +166,9 @@ pub struct PreloadController {
     fresh: bool,
     target: f64,
     speed: f64,
+    /// The law's last command (rpm), held between its updates while the supervisor's slew limit
+    /// moves the applied speed toward it; NaN before the first update and after a fallback.
+    command: f64,
     started: bool,
     supervisor: Supervisor,
     impairer: Impairer,
@@ -245,6 +273,7 @@ impl PreloadController {
             fresh: false,
             target: f64::NAN,
             speed: f64::NAN,
+            command: f64::NAN,
             started: false,
             supervisor: Supervisor::new(supervisor)?,
             impairer: Impairer::new(impairments)?,
@@ -428,6 +457,7 @@ impl Controller for PreloadController {
             _ => target_preload,
         };
         self.speed = speed;
+        self.command = f64::NAN;
         self.started = true;
         if !self.held.is_finite() {
             self.held = target_preload;
@@ -448,14 +478,20 @@ impl Controller for PreloadController {
             UpdateRate::PerSample => true,
             UpdateRate::PerBeat => self.fresh,
         };
-        let mut cmd = self.speed;
+        let mut cmd = if self.command.is_finite() {
+            self.command
+        } else {
+            self.speed
+        };
         if self.supervisor.mode == Mode::Fallback {
             cmd = f64::NAN;
+            self.command = f64::NAN;
         } else if run && self.held.is_finite() {
             let u = self
                 .law
-                .step(-self.held, -self.target, self.speed / self.u_scale);
+                .step(t, -self.held, -self.target, self.speed / self.u_scale);
             cmd = self.u_scale * u;
+            self.command = cmd;
         }
         self.fresh = false;
         let u = self.supervisor.apply(cmd, applied, 1.0 / self.fs);
@@ -476,8 +512,13 @@ impl Controller for PreloadController {
 pub enum LawSpec {
     Ffdl(FfdlSettings),
     Cfdl(CfdlSettings),
-    Pi { kp: f64, ki: f64 },
+    Pi {
+        kp: f64,
+        ki: f64,
+    },
     Constant,
+    /// A law from outside the crate; it works in rpm, so the spec's `u_scale` is not used.
+    Custom(Arc<dyn CustomLaw>),
 }
 
 /// Everything that defines the controller of a closed-loop run.
@@ -497,7 +538,11 @@ impl ControllerSpec {
     /// A fresh controller; the law's output limits are the pump's speed range, so what it
     /// remembers as u(k-1) is the applied speed.
     pub fn build(&self, fs: f64) -> Result<PreloadController> {
-        let k = self.u_scale;
+        let k = if matches!(self.law, LawSpec::Custom(_)) {
+            1.0
+        } else {
+            self.u_scale
+        };
         let limits = Some((
             crate::pump::SPEED_MIN_RPM / k,
             crate::pump::SPEED_MAX_RPM / k,
@@ -510,6 +555,7 @@ impl ControllerSpec {
             LawSpec::Cfdl(s) => Law::cfdl(CfdlSettings { limits, ..*s })?,
             LawSpec::Pi { kp, ki } => Law::Pi(Pi::new(*kp, *ki, 1.0 / fs, 0.0, limits)?),
             LawSpec::Constant => Law::Constant,
+            LawSpec::Custom(c) => Law::Custom(Arc::clone(c)),
         };
         let mut supervisor = self.supervisor;
         if matches!(self.law, LawSpec::Constant) {
@@ -520,7 +566,7 @@ impl ControllerSpec {
             law,
             self.feedback.clone(),
             self.rate,
-            self.u_scale,
+            k,
             fs,
             supervisor,
             self.impairments,

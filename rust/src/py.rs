@@ -15,7 +15,7 @@ use std::thread::JoinHandle;
 use crate::batch::{run_batch, BatchState, Job, JobKind, JobOutput};
 use crate::beats::Beat;
 use crate::closed_loop::{
-    ControllerSpec, Feedback, LawSpec, TargetSource, UpdateRate, DEFAULT_U_SCALE,
+    ControllerSpec, CustomLaw, Feedback, LawSpec, TargetSource, UpdateRate, DEFAULT_U_SCALE,
 };
 use crate::error::Error;
 use crate::integrator::Scheme;
@@ -302,7 +302,32 @@ fn cfdl_from_dict(d: Option<&Bound<'_, PyDict>>) -> PyResult<CfdlSettings> {
     })
 }
 
-/// `{"law": "ffdl"|"cfdl"|"pi"|"constant", "settings": {...}, "feedback": "measured"|"cnn",
+/// A Python object as the closed loop's law (`law = "custom"`): its `step(t, preload, target,
+/// speed) -> rpm` is called with the GIL taken for each update, `reset(speed, preload)` when the
+/// controller takes over or recovers. An exception or a value that is not a float holds the speed;
+/// the Python side (`lvadcore.loop`) records the exception and raises it after the run.
+#[derive(Debug)]
+struct PyLaw(Py<PyAny>);
+
+impl CustomLaw for PyLaw {
+    fn reset(&self, speed: f64, preload: f64) {
+        // An exception is the Python side's to record (see above); the law goes on.
+        Python::with_gil(|py| self.0.call_method1(py, "reset", (speed, preload)).map(drop))
+            .unwrap_or(());
+    }
+
+    fn step(&self, t: f64, preload: f64, target: f64, speed: f64) -> f64 {
+        Python::with_gil(|py| {
+            self.0
+                .call_method1(py, "step", (t, preload, target, speed))
+                .and_then(|v| v.extract::<f64>(py))
+                .unwrap_or(f64::NAN)
+        })
+    }
+}
+
+/// `{"law": "ffdl"|"cfdl"|"pi"|"constant"|"custom", "settings": {...}, "callback": object with
+/// step/reset (custom), "feedback": "measured"|"cnn",
 /// "model_path": str, "kernels": "auto"|"avx512"|"avx2"|"portable", "update": "sample"|"beat",
 /// "u_scale": rpm per unit of the law's output}`.
 fn controller_from_dict(d: &Bound<'_, PyDict>, cache: &mut ModelCache) -> PyResult<ControllerSpec> {
@@ -323,11 +348,17 @@ fn controller_from_dict(d: &Bound<'_, PyDict>, cache: &mut ModelCache) -> PyResu
             }
         }
         "constant" => LawSpec::Constant,
+        "custom" => {
+            let cb = d.get_item("callback")?.ok_or_else(|| {
+                PyValueError::new_err("a custom law needs a 'callback' with step() and reset()")
+            })?;
+            LawSpec::Custom(Arc::new(PyLaw(cb.unbind())))
+        }
         other => {
             let ex = Error::UnknownName {
                 kind: "control law",
                 name: other.into(),
-                known: "ffdl, cfdl, pi, constant".into(),
+                known: "ffdl, cfdl, pi, constant, custom".into(),
             };
             return Err(err(py, &ex));
         }
