@@ -101,12 +101,11 @@ class _Protocol(TypedDict, total=False):
     target: tuple[float, float]
     grid_step: float
     preload_band: tuple[float, float] | None
-    band_first: bool
-    target_band: tuple[float, float] | None
 
 class _Controller(TypedDict, total=False):
-    law: Literal["ffdl", "cfdl", "pi", "constant"]
+    law: Literal["ffdl", "cfdl", "pi", "constant", "custom"]
     settings: dict[str, Any]
+    callback: Any
     feedback: Literal["measured", "cnn"]
     model_path: str
     update: Literal["sample", "beat"]
