@@ -185,3 +185,16 @@ def test_paper_tuning_reproduces_the_earlier_table5_on_seed_1001() -> None:
     assert got == {"measured": (17, 48), "estimated": (18, 49), "constant": (21, 53)}
     assert float(ev.table4.loc["all", "rmse"]) == pytest.approx(0.8393, abs=5e-4)
     assert ev.config["screening"]["tuning"] == "paper" and ev.config["screening"]["drawn"] == 30
+
+
+def test_the_evaluation_records_the_draw(tmp_path: Path) -> None:
+    import json
+
+    ev = evaluate(n_patients=3, seed=1001, scenarios="postural", out=tmp_path, progress=False, figures=False)
+    doc = json.loads((tmp_path / "results.json").read_text(encoding="utf-8"))["config"]["screening"]
+    # Draws 0 and 1 are admitted, 2-8 rejected (5 only above the band, 2 only below), 9 admitted.
+    assert doc["drawn"] == 10 and doc["accepted_draws"] == [0, 1, 9]
+    assert [r["draw"] for r in doc["rejected_draws"]] == list(range(2, 9))
+    assert list(ev.patients["draw"]) == [0, 1, 9]
+    report = (tmp_path / "report.md").read_text(encoding="utf-8")
+    assert "3 of 10 draws admitted" in report and "only above the band 5" in report

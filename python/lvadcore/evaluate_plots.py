@@ -145,7 +145,15 @@ def _tuning_line(ev: Evaluation) -> str:
 
     t = p["target_preload"].to_numpy(dtype=float)
     c = tuning_counts(p)
-    line = (
+    sc = ev.config.get("screening") or {}
+    drawn = ""
+    if sc.get("tuning") == "clinical":
+        why = ", ".join(f"{r} {n}" for r, n in sc["rejections"].items() if n) or "none"
+        drawn = (
+            f"Clinical tuning: {sc['accepted']} of {sc['drawn']} draws admitted (a grid speed inside the box "
+            f"with preload {sc['band'][0]:g}-{sc['band'][1]:g} mmHg); rejected: {why}. "
+        )
+    line = drawn + (
         f"Tuning: {c['in_box']} of {len(p)} patients reach the CO/MAP box; "
         f"target preload {np.nanmin(t):.1f} to {np.nanmax(t):.1f} mmHg (median {np.nanmedian(t):.1f}); "
         f"{c['target_above']} patients start above 20 mmHg and {c['target_below']} below 0 mmHg."
