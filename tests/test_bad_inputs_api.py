@@ -744,6 +744,9 @@ def test_refused_regeneration_leaves_the_dataset_intact(tmp_path: Path) -> None:
     with pytest.raises(FormatError, match="different generation") as info:
         generate(one, sc.select("rising_pvr"), [3000.0], quick, out, progress=False)
     assert info.value.field == "out"
+    assert "manifest.json differs in speeds_rpm)" in str(info.value)  # the field that differs
+    with pytest.raises(FormatError, match=r"differs in cohort\.seed, .*patients_sha"):
+        generate(make_cohort(1, seed=4), sc.select("rising_pvr"), [2800.0], quick, out, progress=False)
     after = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
     assert after == before
 

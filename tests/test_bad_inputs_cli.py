@@ -28,6 +28,9 @@ NOT_A_MODEL.write_bytes(b"\x80\x04\x95pickle")
 TINY = write_tiny_cnn(DIR / "tiny.safetensors")
 EMPTY_DATA = DIR / "empty-data"
 EMPTY_DATA.mkdir()
+A_FILE = DIR / "a-file"  # an --out that is an existing regular file
+A_FILE.write_text("not a directory\n")
+PROC = "/proc/lvadcore-test"  # no file can be created under /proc, not even by root
 
 # A CLI case: (id, argv, substrings stderr must contain)
 CliCase = tuple[str, list[str], list[str]]
@@ -42,7 +45,7 @@ TRAIN = [
     "--out",
     str(DIR / "train-out"),
     "--no-progress",
-]  # makes its log first
+]  # refused before its log is made
 EST = ["estimate", "--data", str(EMPTY_DATA)]
 
 CASES: list[CliCase] = [
@@ -61,11 +64,22 @@ CASES: list[CliCase] = [
     ("simulate duration too long", [*SIM, "--duration", "1e6"], ["'duration'", "86400"]),
     ("simulate dt too big", [*SIM, "--dt", "1"], ["'dt'", "1", "1/fs"]),
     ("simulate dt zero", [*SIM, "--dt", "0"], ["'dt'", "0", "1e-6"]),
-    ("simulate beats zero", [*SIM, "--beats", "0"], ["--duration", "--beats 0"]),
+    ("simulate beats zero", [*SIM, "--beats", "0"], ["'--beats'", "0", ">= 1"]),
     ("simulate beats text", [*SIM, "--beats", "five"], ["--beats", "invalid int value", "'five'"]),
     ("simulate beats float", [*SIM, "--beats", "2.5"], ["--beats", "invalid int value", "'2.5'"]),
     ("simulate too few beats", [*SIM, "--beats", "50"], ["'--duration'", "2", "--beats 50"]),
     ("simulate unknown flag", [*SIM, "--sped", "3"], ["unrecognized arguments", "--sped"]),
+    # The subcommand's usage, not the top-level one (which names no option of the subcommand).
+    (
+        "evaluate unknown flag",
+        [*EVAL, "--bogus"],
+        ["usage: lvadcore evaluate", "--patients", "lvadcore evaluate: error", "--bogus"],
+    ),
+    (
+        "simulate v_total too small to fill",
+        [*SIM, "--set", "v_total=1000"],
+        ["'v_total'", "1000", ">= 2068.7"],
+    ),
     ("simulate preset unknown", [*SIM, "--preset", "defualt"], ["preset", "'defualt'", "default"]),
     ("simulate patient missing", [*SIM, "--patient", str(DIR / "no.toml")], ["no.toml", "cannot read"]),
     (
@@ -154,12 +168,12 @@ CASES: list[CliCase] = [
     (
         "estimate model a pickle",
         [*EST, "--model", str(NOT_A_MODEL)],
-        ["model.safetensors", "runs past the end", "lvadcore-cnn-1"],
+        ["model.safetensors", "not a safetensors CNN file", "lvadcore-cnn-1"],
     ),
     (
         "estimate numpy model a pickle",
         [*EST, "--engine", "numpy", "--model", str(NOT_A_MODEL)],
-        ["model.safetensors", "runs past the end", "lvadcore-cnn-1"],
+        ["model.safetensors", "not a safetensors CNN file", "lvadcore-cnn-1"],
     ),
     ("estimate engine unknown", [*EST, "--engine", "gpu"], ["--engine", "invalid choice", "'gpu'"]),
     (
@@ -191,7 +205,7 @@ CASES: list[CliCase] = [
     (
         "evaluate model a pickle",
         [*EVAL, "--model", str(NOT_A_MODEL)],
-        ["model.safetensors", "runs past the end", "lvadcore-cnn-1"],
+        ["model.safetensors", "not a safetensors CNN file", "lvadcore-cnn-1"],
     ),
     (
         "evaluate scenarios unknown",
@@ -233,6 +247,48 @@ CASES: list[CliCase] = [
     ),
     ("reproduce no out", ["reproduce"], ["'--out'", "none", "an output directory"]),
 ]
+
+# An output that cannot be written is refused first, naming it (before any compute: the data and
+# model given are fine, or would be refused later with another message).
+OUT_CASES: list[tuple[str, list[str], str]] = [
+    ("cohort", ["cohort", "--patients", "2", "--seed", "1", "--no-progress"], "dir"),
+    ("train", ["train", "--data", str(EMPTY_DATA), "--no-progress"], "dir"),
+    ("evaluate", ["evaluate", "--patients", "2", "--no-progress"], "dir"),
+    ("faults", ["faults", "--patients", "2", "--no-progress"], "dir"),
+    ("reproduce", ["reproduce", "--quick"], "dir"),
+    ("robustness", ["robustness", "--model", str(TINY), "--data", str(EMPTY_DATA)], "dir"),
+    ("conformal", ["conformal", "--model", str(TINY), "--data", str(EMPTY_DATA)], "dir"),
+    ("ensemble", ["ensemble", str(TINY)], "file"),
+    ("recalibrate", ["recalibrate", "--model", str(TINY), "--data", str(EMPTY_DATA)], "file"),
+    ("estimate", ["estimate", "--model", str(TINY), "--data", str(EMPTY_DATA)], "file"),
+]
+for _name, _argv, _kind in OUT_CASES:
+    _proc = PROC if _kind == "dir" else f"{PROC}/out.csv"
+    CASES.append(
+        (f"{_name} out under /proc", [*_argv, "--out", _proc], ["'--out'", _proc, "cannot be written"])
+    )
+    if _kind == "dir":
+        _bad, _why = str(A_FILE), "is a file, not a directory"
+    else:
+        _bad, _why = str(DIR), "is a directory"
+    CASES.append((f"{_name} out not writable", [*_argv, "--out", _bad], ["'--out'", _bad, _why]))
+CASES.append(
+    (
+        "conformal save under /proc",
+        [
+            "conformal",
+            "--model",
+            str(TINY),
+            "--data",
+            str(EMPTY_DATA),
+            "--out",
+            str(DIR / "cf"),
+            "--save",
+            PROC,
+        ],
+        ["'--save'", PROC, "cannot be written"],
+    )
+)
 
 
 def run_cli(argv: list[str]) -> tuple[int, str]:

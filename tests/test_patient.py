@@ -77,6 +77,17 @@ def test_dict_round_trip_and_flat_form() -> None:
     assert Patient.from_dict({}) == Patient()
 
 
+@pytest.mark.parametrize(("key", "meant"), [("overides", "overrides"), ("presett", "preset")])
+def test_a_misspelt_key_suggests_the_key(key: str, meant: str) -> None:
+    """Read as a flat parameter name, 'overides' suggested parameters; it is a misspelt key."""
+    with pytest.raises(
+        lvadcore.errors.UnknownNameError, match=f"unknown key '{key}'; did you mean '{meant}'"
+    ):
+        Patient.from_dict({key: {"e_es_lvf": 1.2} if meant == "overrides" else "default"})
+    with pytest.raises(lvadcore.errors.UnknownNameError, match="did you mean 'e_es_lvf'"):
+        Patient.from_dict({"e_es_lvff": 1.2})  # a misspelt parameter still suggests parameters
+
+
 def test_from_toml(tmp_path: Path) -> None:
     f = tmp_path / "patient.toml"
     f.write_text('preset = "reference-table1"\n\n[overrides]\ne_es_lvf = 1.5\nv_total = 5100\n')

@@ -73,11 +73,25 @@ def test_summary_is_mean_of_last_five(result: SimulationResult) -> None:
     tail = result.beats.tail(5)
     for col in ("co", "map", "preload", "q_p_mean", "q_p_min", "q_p_max", "q_av_mean", "lap", "rap", "mpap"):
         assert s[col] == pytest.approx(tail[col].mean())
-    assert s["n_beats"] == 5
+    assert s["n_beats"] == 5 and isinstance(s["n_beats"], int)  # a count, not a mean
     assert "index" not in s and "t_onset" not in s
     assert s["suction"] == pytest.approx(tail["suction"].mean())
     assert s["congestion"] == pytest.approx(tail["congestion"].mean())
     assert result.summary(last=1)["co"] == pytest.approx(result.beats["co"].iloc[-1])
+
+
+def test_repr_is_a_short_summary(result: SimulationResult) -> None:
+    """Not every array (the dataclass repr was about 160,000 characters): the run's size, the channel
+    names and the headline figures."""
+    text = repr(result)
+    s = result.summary()
+    assert len(text) < 600 and "array" not in text
+    assert text.startswith(f"SimulationResult({result.duration:g} s at 200 Hz; {result.n_samples} samples; ")
+    assert f"; {len(result.beats)} beats;" in text and "speed 2800 rpm" in text
+    assert ", ".join(result.channels) in text
+    assert f"CO {s['co']:.2f} L/min, MAP {s['map']:.1f} mmHg, LVEDP {s['preload']:.1f} mmHg" in text
+    short = lvadcore.simulate(Patient(), speed=0, duration=0.2)
+    assert "0 beats" in repr(short) and "speed off" in repr(short) and "CO" not in repr(short)
 
 
 def test_headline_keys(result: SimulationResult) -> None:

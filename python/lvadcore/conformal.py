@@ -354,7 +354,7 @@ def coverage(cal: Calibration, estimate: ArrayLike, measured: ArrayLike) -> dict
         "coverage": float(inside.mean()) if e.size else float("nan"),
         "mean_width": float(width.mean()) if e.size else float("nan"),
         "median_width": float(np.median(width)) if e.size else float("nan"),
-        "n": float(e.size),
+        "n": int(e.size),
     }
 
 
@@ -492,7 +492,7 @@ def cross_patient(
         "coverage": float(inside.mean()),
         "mean_width": float(width.mean()),
         "median_width": float(np.median(width)),
-        "n": float(e.size),
+        "n": int(e.size),
         "patients": int(unique.size),
         "patient_coverage_min": float(per_patient.min()),
         "patient_coverage_median": float(np.median(per_patient)),
@@ -504,7 +504,7 @@ def cross_patient(
             str(s): {
                 "coverage": float(inside[sc == s].mean()),
                 "mean_width": float(width[sc == s].mean()),
-                "n": float(np.sum(sc == s)),
+                "n": int(np.sum(sc == s)),
             }
             for s in np.unique(sc)
         }

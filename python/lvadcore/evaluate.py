@@ -535,11 +535,9 @@ def evaluate(
 
 
 def _bar(progress: bool, total: int) -> Any:
-    if not progress:
-        return None
-    from tqdm import tqdm
+    from lvadcore.progress import bar
 
-    return tqdm(total=total, unit="run", smoothing=0.1, dynamic_ncols=True, desc="evaluate")
+    return bar(progress, total, unit="run", smoothing=0.1, desc="evaluate")
 
 
 # --------------------------------------------------------------------------------------- summaries
@@ -661,7 +659,7 @@ def _on_pairs(est: NDArray[np.float64], t_control: float) -> NDArray[np.float64]
 
 def _agreement(pairs: NDArray[np.float64]) -> dict[str, float]:
     if len(pairs) < 2:
-        return {key: math.nan for key, _ in COLUMNS} | {"n": float(len(pairs))}
+        return {key: math.nan for key, _ in COLUMNS} | {"n": len(pairs)}
     return agreement(pairs[:, 2], pairs[:, 3])
 
 
@@ -696,10 +694,12 @@ def write(ev: Evaluation, out: str | Path, figures: bool = True) -> Evaluation:
     paper_table4(ev.table4).to_csv(root / "table4.csv")
     paper_table5(ev.table5).to_csv(root / "table5.csv")
     ev.runs.to_csv(root / "runs.csv", index=False)
-    if figures:
-        from lvadcore.evaluate_plots import write_figures
+    from lvadcore.evaluate_plots import remove_figures, write_figures
 
+    if figures:
         write_figures(ev, root)
+    else:
+        remove_figures(root)  # an earlier run's figures would not match these results
     (root / "report.md").write_text(ev.markdown(), encoding="utf-8")
     return ev
 

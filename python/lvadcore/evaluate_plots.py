@@ -111,11 +111,25 @@ def scenario_traces(ev: Evaluation, sc: str, path: Path) -> Path:
     return path
 
 
+#: The figure files an evaluation writes into its directory (`write_figures`), as glob patterns.
+FIGURE_PATTERNS = ("fig4.png", "traces_*.png")
+
+
+def remove_figures(root: Path) -> list[Path]:
+    """Remove the figures of an earlier evaluation from `root` (those of `FIGURE_PATTERNS`), so a
+    rerun with other scenarios, or without figures, leaves none that its results do not describe."""
+    gone = sorted({p for pattern in FIGURE_PATTERNS for p in root.glob(pattern) if p.is_file()})
+    for p in gone:
+        p.unlink()
+    return gone
+
+
 def write_figures(ev: Evaluation, root: Path) -> list[Path]:
-    """fig4.png and traces_<scenario>.png in `root`."""
+    """fig4.png and traces_<scenario>.png in `root`, in place of any an earlier evaluation left."""
     import matplotlib
 
     matplotlib.use("Agg")
+    remove_figures(root)
     out = []
     p = fig4(ev, root / "fig4.png")
     if p is not None:

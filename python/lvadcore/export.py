@@ -345,8 +345,17 @@ def read_safetensors(path: str | Path) -> tuple[dict[str, NDArray[np.float32]], 
     if len(raw) < 8:
         raise _bad(path, "shorter than the 8-byte header length")
     (n,) = struct.unpack("<Q", raw[:8])
+    if 8 + n > len(raw) and raw[8:9] != b"{":
+        # Not a truncated safetensors file (whose JSON header starts with "{" after the length) but
+        # another kind of file: its first 8 bytes read as an absurd length, which says nothing.
+        raise _bad(
+            path,
+            f"it is not a safetensors CNN file (those start with an 8-byte header length and a JSON "
+            f"header; this {len(raw)}-byte file starts with {raw[:12]!r}, so the header length would be "
+            f"{n}, which runs past the end of the file)",
+        )
     if 8 + n > len(raw):
-        raise _bad(path, f"header length {n} runs past the end of the file")
+        raise _bad(path, f"header length {n} runs past the end of the file (truncated?)")
     try:
         header = json.loads(raw[8 : 8 + n])
     except ValueError as e:

@@ -72,6 +72,7 @@ if TYPE_CHECKING:
 
     from lvadcore.control import ControllerConfig
     from lvadcore.protocol import Protocol
+    from lvadcore.scenarios import Interpretation
 
 # The hazard thresholds of the whole package (lvadcore.result).
 SUCTION_MMHG = SUCTION_BELOW_MMHG
@@ -606,12 +607,16 @@ def run_campaign(
     spread: float = 0.2,
     train_seed: int | None = None,
     factor_shape: float = 1.0,
+    controller: ControllerConfig | None = None,
+    interpretation: Interpretation | None = None,
 ) -> Campaign:
     """Run faults x scenarios x patients (see the module doc); `out` writes the results.
 
     `model` defaults to the shipped CNN; `protocol` to the paper's (kind "paper"); `onset` (s) to
     t_scenario + 10 and must lie in (t_control, t_end). The cohort seed must differ from the CNN's
     training seed (as `lvadcore evaluate` checks). A failing run is recorded and the rest go on.
+    `controller` is the law of the CNN loop (default: the paper's FFDL-MFAC; its feedback and model
+    are set here), `interpretation` the readings of the scenarios (`lvadcore.scenarios`).
     """
     from lvadcore.batch import stream
     from lvadcore.control import ControllerConfig
@@ -635,9 +640,9 @@ def run_campaign(
         )
     sup = supervisor or SupervisorConfig()
     fault_list = select_faults(faults)
-    scs = select(scenarios)
+    scs = select(scenarios, interpretation)
     model_path = Path(model) if model is not None else DEFAULT_MODEL
-    cnn = ControllerConfig(feedback="cnn", model=str(model_path))
+    cnn = (controller or ControllerConfig()).with_(feedback="cnn", model=str(model_path))
     constant = ControllerConfig(law="constant").job() | {"supervisor": {"enabled": False}}
     bar = _bar(progress, 0)
     if bar is not None:

@@ -207,9 +207,13 @@ def generate(
         import json
 
         old = json.loads(mpath.read_text(encoding="utf-8"))
-        if old.get("config") != json.loads(json.dumps(config)):
+        new = json.loads(json.dumps(config))
+        if old.get("config") != new:
+            fields = differing_fields(old.get("config"), new)
+            shown = ", ".join(fields[:5]) + (f" and {len(fields) - 5} more" if len(fields) > 5 else "")
             raise FormatError(
-                f"{str(root)!r} holds a different generation (manifest differs); use a new --out directory",
+                f"{str(root)!r} holds a different generation (its manifest.json differs in {shown}); "
+                "use a new --out directory, or the command that made it to resume",
                 field="out",
                 value=str(root),
                 allowed="an empty directory or one from the same command",
@@ -342,12 +346,25 @@ def _attrs(
     }
 
 
-def _bar(progress: bool, total: int) -> Any:
-    if not progress or total == 0:
-        return None
-    from tqdm import tqdm
+def differing_fields(old: object, new: object, where: str = "") -> list[str]:
+    """The dotted paths of the keys at which two JSON documents differ (`cohort.seed`,
+    `protocol.t_end`); a list that differs anywhere is named whole (`speeds`)."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        out: list[str] = []
+        for key in [*old, *(k for k in new if k not in old)]:
+            path = f"{where}.{key}" if where else str(key)
+            if key not in old or key not in new:
+                out.append(path)
+            else:
+                out += differing_fields(old[key], new[key], path)
+        return out
+    return [] if old == new else [where or "config"]
 
-    return tqdm(total=total, unit="run", smoothing=0.1, dynamic_ncols=True)
+
+def _bar(progress: bool, total: int) -> Any:
+    from lvadcore.progress import bar
+
+    return bar(progress and total > 0, total, unit="run", smoothing=0.1)
 
 
 def fidelity(out_dir: str | Path) -> dict[str, Any]:

@@ -73,7 +73,7 @@ def _figures(r: float, rmse: float, sd: float, mean_pair: float, bias: float, n:
         "rpc": 1.96 * sd,
         "cv_pct": 100.0 * sd / mean_pair if mean_pair != 0 else float("nan"),
         "bias": bias,
-        "n": float(n),
+        "n": int(n),
     }
 
 

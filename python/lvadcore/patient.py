@@ -14,7 +14,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lvadcore import _core
-from lvadcore._spec import ParamSpec, as_real, param_index, param_specs, preset_names, unknown_name
+from lvadcore._spec import (
+    ParamSpec,
+    as_real,
+    close_matches,
+    param_index,
+    param_specs,
+    preset_names,
+    unknown_name,
+)
 from lvadcore.errors import FormatError, InvalidValueError, ShapeError
 
 if TYPE_CHECKING:
@@ -111,6 +119,12 @@ class Patient:
                 allowed="a mapping of parameter name to value",
             )
         flat = {k: v for k, v in d.items() if k not in _DICT_KEYS}
+        index = param_index()
+        for key in flat:
+            # A misspelt 'preset' or 'overrides' would otherwise be read as a parameter name, and
+            # suggest parameters ("overides": did you mean none) instead of the key.
+            if key not in index and close_matches(str(key), _DICT_KEYS):
+                raise unknown_name("key", key, [*_DICT_KEYS, *index])
         both = sorted(set(flat) & set(nested))
         if both:
             raise InvalidValueError(

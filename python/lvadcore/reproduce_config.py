@@ -415,8 +415,11 @@ def _unknown(where: str, name: str, known: list[str]) -> UnknownNameError:
     )
 
 
-def merge(base: Mapping[str, Mapping[str, Any]], user: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
-    """`base` with the sections and keys of `user` replaced, every value checked (see the module doc)."""
+def merge(
+    base: Mapping[str, Mapping[str, Any]], user: Mapping[str, Any], *, training: bool = True
+) -> dict[str, dict[str, Any]]:
+    """`base` with the sections and keys of `user` replaced, every value checked (see the module doc;
+    `training` as in `check`)."""
     cfg = copy.deepcopy({k: dict(v) for k, v in base.items()})
     for section, keys in user.items():
         if section not in SCHEMA:
@@ -430,11 +433,14 @@ def merge(base: Mapping[str, Mapping[str, Any]], user: Mapping[str, Any]) -> dic
     c = user.get("controller", {})
     if isinstance(c, dict) and "law" in c and "settings" not in c and c["law"] != base["controller"]["law"]:
         cfg["controller"]["settings"] = {}  # another law: its own defaults, not the FFDL settings
-    return check(cfg)
+    return check(cfg, training=training)
 
 
-def check(cfg: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
-    """Every value checked and normalised; cross-field rules checked by building the library objects."""
+def check(cfg: dict[str, dict[str, Any]], *, training: bool = True) -> dict[str, dict[str, Any]]:
+    """Every value checked and normalised; cross-field rules checked by building the library objects.
+
+    `training=False` leaves out the rules of [network] and [training] that need torch to check (their
+    keys are still checked one by one): for the closed-loop commands, which do not train."""
     out: dict[str, dict[str, Any]] = {}
     for section, keys in SCHEMA.items():
         out[section] = {k: spec.check(f"{section}.{k}", cfg[section][k]) for k, spec in keys.items()}
@@ -467,6 +473,8 @@ def check(cfg: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
         ("training", reproduce.train_config),
         ("controller", reproduce.controller),
     ):
+        if not training and section in ("network", "training"):
+            continue
         try:
             build(out)
         except LvadError as e:
@@ -481,6 +489,28 @@ def load(path: str | PathLike[str] | None, full: bool = False) -> dict[str, dict
     """The checked configuration: `defaults(full)` with the file's values (when `path` is given)."""
     if path is None:
         return check(defaults(full))
+    return merge(defaults(full), read(path))
+
+
+#: The sections a closed-loop study reads (`lvadcore evaluate --config`, `lvadcore faults --config`):
+#: those of the reproduction's evaluate stage.
+CLOSED_LOOP_SECTIONS = ("study", "test_cohort", "scenarios", "protocol", "controller")
+
+
+def load_closed_loop(path: str | PathLike[str]) -> tuple[dict[str, dict[str, Any]], set[str]]:
+    """A study file as the closed-loop commands read it: the configuration of `load(path, full=True)`
+    (every key checked, but without the torch-only rules of `check(training=False)`), and the
+    `section.key` names that the file itself sets, so that a command keeps its own default for the
+    others (`lvadcore faults` runs 20 patients unless the file says otherwise)."""
+    user = read(path)
+    cfg = merge(defaults(True), user, training=False)
+    given = {f"{s}.{k}" for s, keys in user.items() if isinstance(keys, dict) for k in keys}
+    return cfg, given
+
+
+def read(path: str | PathLike[str]) -> dict[str, Any]:
+    """The TOML document of a configuration file, unchecked; a `FormatError` naming the file when it
+    cannot be read or is not TOML."""
     p = Path(path)
     try:
         user = tomllib.loads(p.read_text(encoding="utf-8"))
@@ -496,7 +526,7 @@ def load(path: str | PathLike[str] | None, full: bool = False) -> dict[str, dict
         raise FormatError(
             f"invalid value for 'config': {str(p)!r} is not valid TOML ({e})", "config", str(p), "a TOML file"
         ) from None
-    return merge(defaults(full), user)
+    return user
 
 
 def _toml_value(v: Any) -> str:
@@ -529,4 +559,16 @@ def to_toml(cfg: Mapping[str, Mapping[str, Any]], header: str = "") -> str:
     return "\n".join(lines).lstrip("\n") + "\n"
 
 
-__all__ = ["FULL", "QUICK_CHANGES", "SCHEMA", "check", "defaults", "load", "merge", "to_toml"]
+__all__ = [
+    "CLOSED_LOOP_SECTIONS",
+    "FULL",
+    "QUICK_CHANGES",
+    "SCHEMA",
+    "check",
+    "defaults",
+    "load",
+    "load_closed_loop",
+    "merge",
+    "read",
+    "to_toml",
+]

@@ -40,9 +40,12 @@ HEADLINE: tuple[tuple[str, str, str, str], ...] = (
     ("lvedv_ml", "edv", "LV end-diastolic volume", "mL"),
     ("lvesv_ml", "esv", "LV end-systolic volume", "mL"),
     ("lvp_max_mmhg", "lvp_max", "LV peak pressure", "mmHg"),
-    ("suction_fraction", "suction", "Beats with suction (LVEDP < 0)", "-"),
-    ("congestion_fraction", "congestion", "Beats with congestion (LVEDP > 20)", "-"),
+    ("suction_fraction", "suction", "Share of beats with suction (LVEDP < 0)", "-"),
+    ("congestion_fraction", "congestion", "Share of beats with congestion (LVEDP > 20)", "-"),
 )
+
+# The figures `repr` shows: (summary key, label, unit, decimals).
+_REPR_FIGURES = (("co", "CO", "L/min", 2), ("map", "MAP", "mmHg", 1), ("preload", "LVEDP", "mmHg", 1))
 
 # Beat columns that are bookkeeping, not physiology: left out of summary().
 _NOT_SUMMARISED = ("index", "t_onset")
@@ -95,6 +98,25 @@ class SimulationResult:
             raise unknown_name("channel", name, self.channels)
         return self.channels[name]
 
+    def __repr__(self) -> str:
+        # A short summary: the dataclass's own repr printed every array, about 160,000 characters.
+        n = int(self.beat_rows.shape[0])
+        speeds = ", ".join(_segment(t, rpm) for t, rpm in self.speed_segments)
+        parts = [
+            f"{self.duration:g} s at {self.fs:g} Hz",
+            f"{self.n_samples} samples",
+            f"{n} beats",
+            f"{self.scheme} h={self.h * 1e3:g} ms",
+            f"speed {speeds or 'off'}",
+            f"channels {', '.join(self.channels)}",
+        ]
+        if n:
+            last = min(n, 5)
+            s = self.summary(last)
+            figures = ", ".join(f"{label} {s[k]:.{d}f} {unit}" for k, label, unit, d in _REPR_FIGURES)
+            parts.append(f"mean of the last {last} beats: {figures}")
+        return f"{type(self).__name__}({'; '.join(parts)})"
+
     def __dir__(self) -> list[str]:
         return sorted(set(super().__dir__()) | set(self.channels))
 
@@ -118,7 +140,8 @@ class SimulationResult:
         return {**dict(beat_specs()), "suction": "bool", "congestion": "bool"}
 
     def summary(self, last: int = 5) -> dict[str, float]:
-        """Means over the last `last` complete beats (hazard flags become the fraction of beats)."""
+        """Means over the last `last` complete beats (hazard flags become the fraction of beats), and
+        `n_beats`, the number of beats averaged (an int)."""
         n = int(self.beat_rows.shape[0])
         if isinstance(last, bool) or not isinstance(last, int) or not 1 <= last <= max(n, 1) or n == 0:
             raise InvalidValueError(
@@ -134,7 +157,7 @@ class SimulationResult:
         preload = tail[:, names.index("preload")]
         out["suction"] = float(np.mean(preload < SUCTION_BELOW_MMHG))
         out["congestion"] = float(np.mean(preload > CONGESTION_ABOVE_MMHG))
-        out["n_beats"] = float(last)
+        out["n_beats"] = last
         return out
 
     def headline(self, last: int = 5) -> dict[str, float]:
@@ -158,6 +181,12 @@ class SimulationResult:
         from lvadcore.plots import plot_result
 
         return plot_result(self, path)
+
+
+def _segment(t: float, rpm: float) -> str:
+    """One speed segment for `repr`: "2800 rpm", "off", "3000 rpm from 25 s"."""
+    speed = f"{rpm:g} rpm" if rpm else "off"
+    return f"{speed} from {t:g} s" if t else speed
 
 
 def _rebuild(state: dict[str, Any]) -> SimulationResult:

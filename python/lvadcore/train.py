@@ -41,6 +41,7 @@ from lvadcore._spec import check_choice
 from lvadcore.errors import FormatError, InvalidValueError, LvadError
 from lvadcore.metrics import agreement, table
 from lvadcore.model import CnnConfig, PreloadCnn
+from lvadcore.progress import bar as progress_bar
 from lvadcore.recalibration import Recalibration, check_slope, fit_affine
 from lvadcore.windows import Windows, distinct_rows
 
@@ -694,11 +695,7 @@ def _batch_indices(n: int, batch: int, gen: torch.Generator) -> Iterator[torch.T
 
 
 def _bar(progress: bool, total: int, desc: str) -> Any:
-    if not progress:
-        return None
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, desc=desc, leave=False, dynamic_ncols=True)
+    return progress_bar(progress, total, desc=desc, leave=False)
 
 
 @torch.no_grad()
@@ -841,11 +838,7 @@ def cross_validate(
     metrics: list[dict[str, float]] = []
     seconds: list[float] = []
     todo = {i: splits[i] for i in chosen}
-    outer = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        outer = tqdm(total=len(todo), desc=f"{mode} folds", dynamic_ncols=True)
+    outer = progress_bar(progress, len(todo), desc=f"{mode} folds")
     done: dict[int, tuple[NDArray[np.float64], float, dict[str, float]]] = {}
 
     def finish(i: int, est: NDArray[np.float64], secs: float, trained: bool) -> None:

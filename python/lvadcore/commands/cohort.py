@@ -6,7 +6,7 @@ import argparse
 import sys
 from typing import TYPE_CHECKING, Any
 
-from lvadcore.commands._common import add_factor_shape_argument
+from lvadcore.commands._common import add_factor_shape_argument, check_out_dir
 from lvadcore.errors import InvalidValueError
 from lvadcore.generate import DESIGNS
 from lvadcore.protocol import TUNINGS
@@ -158,6 +158,7 @@ def run(args: argparse.Namespace) -> int:
     from lvadcore.generate import fidelity, generate
     from lvadcore.protocol import Protocol
 
+    check_out_dir(args.out)
     interp = sc.Interpretation(args.exercise_hr, args.exercise_volume, args.postural, args.tau)
     extra = sc.load_toml(args.scenario_file) if args.scenario_file else []
     names = args.scenarios
@@ -220,9 +221,9 @@ def run(args: argparse.Namespace) -> int:
     fig = fidelity(args.out)
     _print(report, fig, protocol.t_pump_on)
     if cohort.screening is not None:
-        sc = cohort.screening
-        why = ", ".join(f"{r} {n}" for r, n in sc["rejections"].items() if n) or "none"
-        print(f"clinical tuning: {sc['accepted']} of {sc['drawn']} draws admitted; rejected: {why}")
+        scr = cohort.screening
+        why = ", ".join(f"{r} {n}" for r, n in scr["rejections"].items() if n) or "none"
+        print(f"clinical tuning: {scr['accepted']} of {scr['drawn']} draws admitted; rejected: {why}")
     if args.figures:
         from lvadcore.cohort_plots import write_figures
 

@@ -41,9 +41,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from lvadcore.commands._common import check_out_dir, check_out_file
     from lvadcore.conformal import run_conformal
     from lvadcore.export import DEFAULT_MODEL
 
+    check_out_dir(args.out)
+    if args.save is not None:
+        check_out_file(args.save, "--save")
     model = Path(args.model) if args.model else DEFAULT_MODEL
     methods = [m.strip() for m in args.method.split(",") if m.strip()]
     doc = run_conformal(

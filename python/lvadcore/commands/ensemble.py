@@ -33,9 +33,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from lvadcore import export
+    from lvadcore.commands._common import check_out_file
 
     members = [export.DEFAULT_MODEL if m == "default" else Path(m) for m in args.members]
-    out = Path(args.out)
+    out = check_out_file(args.out)
     for i, m in enumerate(members):
         if out.exists() and m.exists() and out.resolve() == m.resolve():
             raise InvalidValueError(

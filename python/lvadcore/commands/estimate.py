@@ -39,10 +39,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from lvadcore.commands._common import check_out_file
     from lvadcore.export import DEFAULT_MODEL, load_estimator, load_numpy, load_rust
     from lvadcore.metrics import agreement, table
     from lvadcore.windows import WindowSettings, load_cohort
 
+    if args.out:
+        check_out_file(args.out)
     path = Path(args.model) if args.model else DEFAULT_MODEL
     engine: Any
     if args.engine == "numpy":

@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import argparse
 import json
+from typing import TYPE_CHECKING
 
-from lvadcore.commands._common import add_factor_shape_argument, add_protocol_arguments, protocol_from_args
+from lvadcore.commands._common import add_study_arguments, check_out_dir, study_from_args
+
+if TYPE_CHECKING:
+    from lvadcore.control import ControllerConfig
 
 NAME = "evaluate"
 HELP = "evaluate FFDL-MFAC with measured vs CNN-estimated preload on unseen patients (Tables IV-V, Fig. 4)"
@@ -22,70 +26,63 @@ Output DIR: results.json (table4, table5, speed_difference, tracking, config, pa
 table5.csv (with the paper's values beside ours), runs.csv (one row per run), report.md, fig4.png
 (falling SVR, patient 23 when there are >= 24 patients, else 0) and traces_<scenario>.png.
 
-Example:
+--config FILE.toml reads the study file of `lvadcore reproduce` (`lvadcore reproduce --print-config`):
+its [test_cohort] (patients, seed, scenarios), [study] (preset, spread, factor_shape, threads),
+[scenarios], [protocol] and [controller] replace the defaults; an option given on the command line
+replaces the file's value. Its other sections (the training side) are checked and not used.
+
+Examples:
   lvadcore evaluate --model python/lvadcore/data/default_cnn.safetensors --patients 30 --seed 1001 \\
       --out out/eval-30 --train-data out/train-100
+  lvadcore evaluate --config study.toml --out out/eval-study
 """
+
+#: Unseen patients when neither the command line nor --config says.
+PATIENTS = 30
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = DESCRIPTION
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
-    parser.add_argument(
-        "--model",
-        default=None,
-        metavar="FILE",
-        help="CNN weight file (default: the one shipped with lvadcore)",
-    )
-    parser.add_argument("--patients", type=int, default=30, metavar="N", help="unseen patients (30)")
-    parser.add_argument("--seed", type=int, default=1001, help="cohort seed, not the training one (1001)")
     parser.add_argument("--out", required=True, metavar="DIR", help="output directory")
-    parser.add_argument("--threads", type=int, default=0, metavar="N", help="worker threads (0 = every core)")
-    parser.add_argument(
-        "--update", choices=("sample", "beat"), default="sample", help="controller rate (sample)"
-    )
-    parser.add_argument(
-        "--u-scale", type=float, default=None, metavar="X", help="rpm per unit of the law's output (10)"
-    )
-    parser.add_argument("--scenarios", default="all", metavar="NAMES", help="comma list or 'all' (default)")
     parser.add_argument(
         "--train-data",
         default=None,
         metavar="DIR",
         help="training cohort directory: refuse shared seed/patients",
     )
-    parser.add_argument("--preset", default="default", help="preset the cohort scales (default)")
-    parser.add_argument("--spread", type=float, default=0.2, help="relative spread of each factor (0.2)")
-    add_factor_shape_argument(parser)
-    add_protocol_arguments(parser)
+    add_study_arguments(parser, PATIENTS)
+    g = parser.add_argument_group("controller (defaults, or --config's [controller])")
+    g.add_argument("--update", choices=("sample", "beat"), default=None, help="controller rate (sample)")
+    g.add_argument(
+        "--u-scale", type=float, default=None, metavar="X", help="rpm per unit of the law's output (10)"
+    )
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--json", action="store_true", help="print results.json instead of the tables")
 
 
 def run(args: argparse.Namespace) -> int:
-    from lvadcore._core import DEFAULT_U_SCALE
-    from lvadcore.control import ControllerConfig
     from lvadcore.evaluate import evaluate, paper_table4, paper_table5
 
-    controller = ControllerConfig(
-        update=args.update, u_scale=DEFAULT_U_SCALE if args.u_scale is None else args.u_scale
-    )
-    protocol = protocol_from_args(args)
+    check_out_dir(args.out)
+    study = study_from_args(args, PATIENTS)
     ev = evaluate(
-        args.model,
-        n_patients=args.patients,
-        seed=args.seed,
-        preset=args.preset,
-        scenarios=args.scenarios,
-        controller=controller,
-        protocol=protocol,
-        threads=args.threads,
+        study.model,
+        n_patients=study.patients,
+        seed=study.seed,
+        preset=study.preset,
+        scenarios=study.scenarios,
+        controller=controller(args, study.controller),
+        protocol=study.protocol,
+        threads=study.threads,
         out=args.out,
         progress=not args.no_progress,
         train_data=args.train_data,
-        spread=args.spread,
-        factor_shape=args.factor_shape,
+        train_seed=study.train_seed,
+        spread=study.spread,
+        factor_shape=study.factor_shape,
+        interpretation=study.interpretation,
         figures=not args.no_figures,
     )
     if args.json:
@@ -102,3 +99,12 @@ def run(args: argparse.Namespace) -> int:
         print(f"{len(ev.failures)} runs failed (see runs.csv)")
     print(f"{len(ev.runs)} runs in {ev.seconds:.1f} s; results in {ev.out_dir}")
     return 0
+
+
+def controller(args: argparse.Namespace, base: ControllerConfig | None) -> ControllerConfig:
+    """The measured/estimated runs' controller: `base` (a study file's [controller]) or the paper's
+    FFDL-MFAC, with --update and --u-scale where given."""
+    from lvadcore.control import ControllerConfig
+
+    changes = {k: v for k, v in (("update", args.update), ("u_scale", args.u_scale)) if v is not None}
+    return (base or ControllerConfig()).with_(**changes)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from lvadcore.commands._common import add_factor_shape_argument, add_protocol_arguments, protocol_from_args
+from lvadcore.commands._common import add_study_arguments, check_out_dir, study_from_args
 
 NAME = "faults"
 HELP = "fault campaign: sensor/estimator faults x scenarios x patients against constant speed"
@@ -31,9 +31,16 @@ worse than constant speed.
 Output DIR: faults.json (summary, targets, config, every run with its mode log), summary.csv,
 runs.csv, baselines.csv, report.md. Exit status 0 when every target holds, 3 when one does not.
 
+--config FILE.toml reads the study file of `lvadcore reproduce`, as `lvadcore evaluate --config`
+does: [test_cohort], [study], [scenarios], [protocol] and [controller] (the law of the CNN loop)
+replace the defaults, and an option given on the command line replaces the file's value.
+
 Example (the full campaign, 20 x 6 x 13 = 1,560 faulted runs):
   lvadcore faults --patients 20 --seed 1001 --out out/faults-20
 """
+
+#: Unseen patients when neither the command line nor --config says.
+PATIENTS = 20
 
 #: Exit status when the campaign ran but a target failed (violations, late fallback, worse than
 #: constant speed, failed runs).
@@ -43,25 +50,15 @@ EXIT_TARGET_MISSED = 3
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = DESCRIPTION
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
-    parser.add_argument("--patients", type=int, default=20, metavar="N", help="unseen patients (20)")
-    parser.add_argument("--seed", type=int, default=1001, help="cohort seed, not the training one (1001)")
     parser.add_argument("--out", required=True, metavar="DIR", help="output directory")
     parser.add_argument("--faults", default="all", metavar="LIST", help="comma list or 'all' (default)")
-    parser.add_argument("--scenarios", default="all", metavar="LIST", help="comma list or 'all' (default)")
-    parser.add_argument(
-        "--model", default=None, metavar="FILE", help="CNN weight file (default: the one shipped)"
-    )
-    parser.add_argument("--threads", type=int, default=0, metavar="T", help="worker threads (0 = every core)")
+    add_study_arguments(parser, PATIENTS)
     parser.add_argument(
         "--onset", type=float, default=None, metavar="S", help="fault onset, s (t_scenario + 10)"
     )
     parser.add_argument(
         "--slew", type=float, default=None, metavar="RPM_S", help="supervisor slew limit, rpm/s (100)"
     )
-    parser.add_argument("--preset", default="default", help="preset the cohort scales (default)")
-    parser.add_argument("--spread", type=float, default=0.2, help="relative spread of each factor (0.2)")
-    add_factor_shape_argument(parser)
-    add_protocol_arguments(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--json", action="store_true", help="print the summary and targets as JSON")
 
@@ -69,23 +66,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from lvadcore.faults import SupervisorConfig, run_campaign
 
-    protocol = protocol_from_args(args)
+    check_out_dir(args.out)
+    study = study_from_args(args, PATIENTS)
     sup = SupervisorConfig() if args.slew is None else SupervisorConfig(slew_rpm_s=args.slew)
     camp = run_campaign(
-        args.patients,
-        args.seed,
+        study.patients,
+        study.seed,
         faults=args.faults,
-        scenarios=args.scenarios,
-        model=args.model,
-        protocol=protocol,
+        scenarios=study.scenarios,
+        model=study.model,
+        protocol=study.protocol,
         onset=args.onset,
         supervisor=sup,
-        threads=args.threads,
+        threads=study.threads,
         out=args.out,
         progress=not args.no_progress,
-        preset=args.preset,
-        spread=args.spread,
-        factor_shape=args.factor_shape,
+        preset=study.preset,
+        spread=study.spread,
+        train_seed=study.train_seed,
+        factor_shape=study.factor_shape,
+        controller=study.controller,
+        interpretation=study.interpretation,
     )
     if args.json:
         doc = camp.to_json()

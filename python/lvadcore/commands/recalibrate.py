@@ -32,13 +32,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from lvadcore.commands._common import cohort_seeds
+    from lvadcore.commands._common import check_out_file, cohort_seeds
     from lvadcore.export import DEFAULT_MODEL, load_estimator
     from lvadcore.recalibration import check_out, recalibrate
     from lvadcore.windows import distinct_rows, load_cohorts
 
     model = Path(args.model) if args.model else DEFAULT_MODEL
-    check_out(args.out)  # the cheap checks before the windows are read
+    check_out_file(args.out)  # the cheap checks before the windows are read
+    check_out(args.out)
     load_estimator(model)
     windows = load_cohorts(args.data)
     x, y = windows.x, windows.y

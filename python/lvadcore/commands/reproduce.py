@@ -68,6 +68,9 @@ def run(args: argparse.Namespace) -> int:
             "",
             "a directory",
         )
+    from lvadcore.commands._common import check_out_dir
+
+    check_out_dir(args.out)
     try:
         import torch  # noqa: F401
     except ImportError as e:

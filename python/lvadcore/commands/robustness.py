@@ -48,11 +48,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from lvadcore.commands._common import check_out_dir
     from lvadcore.conformal import Calibration
     from lvadcore.export import DEFAULT_MODEL
     from lvadcore.robustness import parse_levels, run_robustness
     from lvadcore.windows import WindowSettings
 
+    check_out_dir(args.out)
     model = Path(args.model) if args.model else DEFAULT_MODEL
     cal = Calibration.load(args.calibration) if args.calibration else None
     res = run_robustness(

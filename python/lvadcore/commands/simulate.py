@@ -9,6 +9,7 @@ import math
 from lvadcore import _core
 from lvadcore.commands._common import add_patient_arguments, patient_from_args
 from lvadcore.errors import InvalidValueError
+from lvadcore.patient import Patient
 from lvadcore.result import HEADLINE
 from lvadcore.simulate import simulate
 
@@ -31,11 +32,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
 
 
+def title(patient: Patient) -> str:
+    """What the table is about: the preset, and the overrides when there are any (a few by name)."""
+    items = list(patient.overrides.items())
+    if not items:
+        return f"{patient.preset} patient"
+    if len(items) <= 3:
+        return f"{patient.preset} patient with {', '.join(f'{k}={v:g}' for k, v in items)}"
+    return f"{patient.preset} patient with {len(items)} parameters overridden"
+
+
 def run(args: argparse.Namespace) -> int:
     patient = patient_from_args(args)
+    if args.beats < 1:  # refused before the run, and blamed on the option that is wrong
+        raise InvalidValueError(
+            f"invalid value for '--beats': {args.beats} (allowed: an integer >= 1, the last complete "
+            "beats to average)",
+            field="--beats",
+            value=str(args.beats),
+            allowed=">= 1",
+        )
     result = simulate(patient, speed=args.speed, duration=args.duration, dt=args.dt, scheme=args.scheme)
     n = result.beat_rows.shape[0]
-    if args.beats < 1 or n < args.beats:
+    if n < args.beats:
         raise InvalidValueError(
             f"invalid value for '--duration': {args.duration:g} s gives {n} complete beats "
             f"(allowed: long enough for --beats {args.beats}, 1 <= --beats <= complete beats)",
@@ -56,8 +75,7 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(doc))
         return 0
     print(
-        f"{patient.preset} patient at {args.speed:g} rpm, {result.duration:g} s; "
-        f"mean of the last {args.beats} beats"
+        f"{title(patient)} at {args.speed:g} rpm, {result.duration:g} s; mean of the last {args.beats} beats"
     )
     width = max(len(label) for _, _, label, _ in HEADLINE)
     for key, _, label, unit in HEADLINE:

@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from lvadcore.commands._common import cohort_seeds
+from lvadcore.commands._common import check_out_dir, cohort_seeds
 from lvadcore.errors import InvalidValueError
 from lvadcore.reproduce_config import DEFAULT_WEIGHT_DECAY
 
@@ -28,7 +28,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="DIR",
         help="cohort directory (runs.parquet, runs/); several disjoint cohorts train as one set",
     )
-    parser.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    parser.add_argument(
+        "--out",
+        required=True,
+        metavar="DIR",
+        help="output directory: new or empty, unless --resume (continue the run there) or --force",
+    )
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="write into a --out that holds files of an earlier run, replacing those of the same names",
+    )
     parser.add_argument(
         "--cv",
         default="patient",
@@ -272,8 +282,24 @@ def _plots(out: Path, prefix: str, est: Any, meas: Any) -> None:
     plt.close(fig)
 
 
+def check_fresh_out(args: argparse.Namespace) -> Path:
+    """--out as a Path: writable, and new or empty unless --resume or --force (a rerun into an
+    earlier run's directory would otherwise replace its model and tables without a word)."""
+    out = check_out_dir(args.out)
+    if out.is_dir() and not (args.resume or args.force) and any(out.iterdir()):
+        raise InvalidValueError(
+            f"invalid value for '--out': {str(out)!r} holds files of an earlier run (allowed: a new or "
+            "empty directory; --resume to continue that run, --force to write over it)",
+            field="--out",
+            value=str(out),
+            allowed="a new or empty directory, or --resume, or --force",
+        )
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch loads (see lvadcore.model)
+    out = check_fresh_out(args)
     try:
         from lvadcore import export
         from lvadcore.metrics import agreement
@@ -373,11 +399,10 @@ def run(args: argparse.Namespace) -> int:
     # Checked before writing; None keeps the paper's network (and the resume keys of earlier runs).
     net = CnnConfig(lowpass=args.lowpass).widened(args.width) if args.lowpass or args.width != 1 else None
     settings = WindowSettings(t_pump_on=args.t_pump_on)
-    out = Path(args.out)
+    t0 = time.perf_counter()
+    windows = load_cohorts(args.data, settings)  # bad data is refused before --out is made
     out.mkdir(parents=True, exist_ok=True)
     log = _log(out)
-    t0 = time.perf_counter()
-    windows = load_cohorts(args.data, settings)
     n_pat, n_run = len(np.unique(windows.patient_id)), len(np.unique(windows.run_id))
     log.info(
         "windows: %d from %d runs of %d patients (%s) in %.1f s; label mean %.2f SD %.2f mmHg",
