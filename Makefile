@@ -55,6 +55,7 @@ demo-sim: build ## the nominal patient at six speeds: table + figure in demo-out
 	$(PY) -m lvadcore.demo --out $(DEMO_OUT)/sim
 	@echo "demo files: $(abspath $(DEMO_OUT))/sim/demo_table.csv and $(abspath $(DEMO_OUT))/sim/demo_waveforms.png"
 
+# Chromium is optional: without it the browser test of the report skips (docs/development.md).
 test: build ## cargo test --release and pytest
 	$(CARGO_ENV) cargo test --release
 	$(PY) -m pytest -q -n 2 --dist loadgroup --durations=15

@@ -98,6 +98,27 @@ def test_report_and_results(study: tuple[Path, dict[str, dict[str, Any]]]) -> No
     assert "| host probe (ms) |" in md and "Host probe: the median time" in page
 
 
+def test_the_report_in_a_browser(study: tuple[Path, dict[str, dict[str, Any]]]) -> None:
+    """report.html as a reader sees it, in headless Chromium: every figure decodes (natural width
+    > 0; a broken control image is seen as broken) and the tables and their headings are there."""
+    from browser_util import chromium, render
+
+    binary = chromium()
+    if binary is None:
+        pytest.skip("no Chromium binary found (optional: apt-get install chromium; docs/development.md)")
+    out, _ = study
+    page = out / "report.html"
+    facts = render(page, binary)
+    assert facts["control_loaded"] is False  # the check sees a broken image
+    srcs = re.findall(r"<img [^>]*src=", page.read_text(encoding="utf-8"))
+    assert facts["images"] == len(srcs) >= 7
+    assert facts["loaded"] == facts["images"] and min(facts["widths"]) > 0, facts["widths"]
+    assert len(facts["tables"]) >= 5 and min(facts["tables"]) >= 2  # a header and a row at least
+    headings = " | ".join(facts["headings"])
+    for title in ("Table III", "Table IV", "Table V", "Model assumptions", "Configuration"):
+        assert title in headings, headings
+
+
 def test_the_reference_cnn_runs_the_same_evaluation(study: tuple[Path, dict[str, dict[str, Any]]]) -> None:
     """By default the shipped CNN goes through the evaluate stage's closed loop on the same test
     patients: the same measured-preload and constant-speed runs, its own estimated-preload ones."""
