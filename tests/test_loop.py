@@ -10,6 +10,7 @@ import pytest
 
 import lvadcore as lv
 from lvadcore import _core
+from lvadcore.evaluate import evaluate
 from lvadcore.errors import InvalidValueError
 
 SHORT = lv.Protocol(kind="paper", t_pump_on=10.0, t_control=25.0, t_scenario=30.0, t_end=50.0)
@@ -107,7 +108,7 @@ def test_an_exception_in_the_controller_ends_the_run_with_it() -> None:
 
 
 def test_evaluate_compares_a_python_controller_with_ffdl() -> None:
-    ev = lv.evaluate(
+    ev = evaluate(
         n_patients=2,
         seed=1001,
         scenarios="rising_pvr",
@@ -123,7 +124,7 @@ def test_evaluate_compares_a_python_controller_with_ffdl() -> None:
 
 
 def test_a_failing_python_controller_fails_its_runs_and_the_rest_complete() -> None:
-    ok = lv.evaluate(n_patients=2, seed=1001, scenarios="postural", controller=Proportional, progress=False)
+    ok = evaluate(n_patients=2, seed=1001, scenarios="postural", controller=Proportional, progress=False)
     targets = ok.patients["target_preload"].to_numpy()
     cut = float(targets.mean())  # between the two patients' targets
 
@@ -133,7 +134,7 @@ def test_a_failing_python_controller_fails_its_runs_and_the_rest_complete() -> N
                 raise RuntimeError("bad law")
             return speed
 
-    ev = lv.evaluate(
+    ev = evaluate(
         n_patients=2, seed=1001, scenarios="postural", controller=FailsAboveCut, progress=False, figures=False
     )
     bad = ev.runs[ev.runs["status"] == "failed"]

@@ -8,7 +8,6 @@
 from lvadcore import errors
 from lvadcore._core import __version__
 from lvadcore.control import ControllerConfig
-from lvadcore.evaluate import evaluate
 from lvadcore.loop import ClosedLoopResult, run
 from lvadcore.patient import Patient, parameter_table, presets
 from lvadcore.protocol import Protocol
@@ -23,7 +22,6 @@ __all__ = [
     "SimulationResult",
     "__version__",
     "errors",
-    "evaluate",
     "parameter_table",
     "presets",
     "run",

@@ -159,7 +159,7 @@ def _tuning_line(ev: Evaluation) -> str:
 
     t = p["target_preload"].to_numpy(dtype=float)
     c = tuning_counts(p)
-    sc = ev.config.get("screening") or {}
+    sc = (getattr(ev, "config", None) or {}).get("screening") or {}
     drawn = ""
     if sc.get("tuning") == "clinical":
         why = ", ".join(f"{r} {n}" for r, n in sc["rejections"].items() if n) or "none"

@@ -17,7 +17,7 @@ controller is
   the CNN estimate at the pump-flow peak with `feedback="cnn"`), the target (the mean of the last 5
   values before the controller started), the speed in force (rpm) and the time (s), and returns
   the next speed command (rpm). It runs in the same Rust loop as the built-in laws (the core takes
-  Python's GIL once per beat), so `lvadcore.evaluate(controller=...)` compares it with FFDL-MFAC on
+  Python's GIL once per beat), so `lvadcore.evaluate.evaluate(controller=...)` compares it with FFDL-MFAC on
   the same cohort. An exception inside it ends the run with that exception; a non-finite return
   holds the speed.
 
