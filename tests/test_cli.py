@@ -13,7 +13,7 @@ import pytest
 REQUIRED_KEYS = (
     "co_l_min",
     "map_mmhg",
-    "lvedp_mmhg",
+    "preload_mmhg",
     "pump_flow_l_min",
     "pump_flow_min_l_min",
     "pump_flow_max_l_min",

@@ -98,7 +98,7 @@ def test_headline_keys(result: SimulationResult) -> None:
     h = result.headline()
     s = result.summary()
     assert h["co_l_min"] == s["co"]
-    assert h["lvedp_mmhg"] == s["preload"]
+    assert h["preload_mmhg"] == s["preload"]
     assert h["pump_flow_max_l_min"] == s["q_p_max"]
 
 

@@ -20,7 +20,7 @@ WAVEFORM_SPEED_RPM = 2800.0
 TABLE_COLUMNS = {
     "co_l_min": "CO (L/min)",
     "map_mmhg": "MAP (mmHg)",
-    "lvedp_mmhg": "LVEDP (mmHg)",
+    "preload_mmhg": "Preload, LVEDP (mmHg)",
     "pump_flow_l_min": "Qp mean (L/min)",
     "pump_flow_min_l_min": "Qp min (L/min)",
     "pump_flow_max_l_min": "Qp max (L/min)",

@@ -29,7 +29,7 @@ HEADLINE: tuple[tuple[str, str, str, str], ...] = (
     ("hr_bpm", "hr", "Heart rate", "bpm"),
     ("co_l_min", "co", "Cardiac output", "L/min"),
     ("map_mmhg", "map", "Mean aortic pressure", "mmHg"),
-    ("lvedp_mmhg", "preload", "LVEDP (preload)", "mmHg"),
+    ("preload_mmhg", "preload", "Preload (LVEDP)", "mmHg"),
     ("pump_flow_l_min", "q_p_mean", "Pump flow, mean", "L/min"),
     ("pump_flow_min_l_min", "q_p_min", "Pump flow, min", "L/min"),
     ("pump_flow_max_l_min", "q_p_max", "Pump flow, max", "L/min"),
