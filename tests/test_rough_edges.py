@@ -340,16 +340,16 @@ def test_simulate_table_names_the_overrides_and_the_shares() -> None:
 
 
 def test_v_total_refusal_says_the_bound_the_core_uses() -> None:
-    """The bound in the message is the core's: just above it runs, just below it is refused."""
-    from lvadcore.simulate import min_v_total
-
+    """The core states its bound (rust/src/cvs.rs `min_v_total`, rounded up to 0.1 mL): at the bound
+    the patient runs, 0.2 mL below it the core refuses it again with the same bound."""
     for patient in (lvadcore.Patient(), lvadcore.Patient(overrides={"vu_sa": 2000.0, "p_thor": -2.0})):
-        need = min_v_total(patient)
-        lvadcore.simulate(patient.with_overrides(v_total=need + 0.01), speed=0, duration=0.1)
         with pytest.raises(lvadcore.errors.InvalidValueError, match=r">= \d+\.\d mL for this patient") as e:
-            lvadcore.simulate(patient.with_overrides(v_total=need - 0.01), speed=0, duration=0.1)
-        assert e.value.field == "v_total"
-        assert float(re.findall(r">= ([0-9.]+)", str(e.value))[0]) == pytest.approx(need, abs=0.1)
+            lvadcore.simulate(patient.with_overrides(v_total=1500.0), speed=0, duration=0.1)
+        assert e.value.field == "v_total" and "vu_*" in str(e.value)
+        need = float(re.findall(r">= ([0-9.]+)", str(e.value))[0])
+        lvadcore.simulate(patient.with_overrides(v_total=need), speed=0, duration=0.1)
+        with pytest.raises(lvadcore.errors.InvalidValueError, match=f">= {need:.1f} mL"):
+            lvadcore.simulate(patient.with_overrides(v_total=need - 0.2), speed=0, duration=0.1)
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from types import MappingProxyType
 
@@ -60,14 +59,7 @@ def simulate(
             value=repr(scheme),
             allowed="a scheme name",
         )
-    try:
-        out = _core.simulate(
-            patient.values.tolist(), list(segments), duration_f, dt=dt_f, fs=fs_f, scheme=scheme
-        )
-    except InvalidValueError as e:
-        if e.field != "v_total":
-            raise
-        raise _v_total_error(patient) from None
+    out = _core.simulate(patient.values.tolist(), list(segments), duration_f, dt=dt_f, fs=fs_f, scheme=scheme)
 
     names = [n for n, _ in channel_specs()]
     data = out["channels"]
@@ -139,47 +131,6 @@ def _speed_segments(speed: object) -> tuple[tuple[float, float], ...]:
         rpm = as_real(f"speed segment {i} rpm", seg[1], _SPEED_ALLOWED)
         segments.append((t0, rpm))
     return tuple(segments)
-
-
-def min_v_total(patient: Patient) -> float:
-    """The least total blood volume (mL) from which the core can start `patient`.
-
-    The start state (`initial_state` in rust/src/cvs.rs) fills every compartment but the systemic
-    veins with its unstressed volume plus the volume of a typical starting pressure (80 mmHg in the
-    aorta and systemic arteries, 5 in the vena cava, 15 and 8 mmHg above the thoracic pressure in the
-    pulmonary arteries and veins; 60 mL in each atrium, 120 mL in each ventricle), and gives the
-    systemic veins the rest of `v_total`; the core refuses a negative rest. The same sum is done here
-    so that the refusal can say the bound (tests/test_result.py pins it to the core's refusal).
-    """
-    g = patient.get
-    p_thor = g("p_thor")
-    return float(
-        2 * 60.0
-        + 2 * 120.0
-        + g("vu_ao")
-        + 80.0 / g("e_ao")
-        + g("vu_sa")
-        + 80.0 / g("e_sa")
-        + g("vu_vc")
-        + 5.0 / g("e_vc")
-        + g("vu_pa")
-        + (15.0 - p_thor) / g("e_pa")
-        + g("vu_pu")
-        + (8.0 - p_thor) / g("e_pu")
-    )
-
-
-def _v_total_error(patient: Patient) -> InvalidValueError:
-    need = math.ceil(min_v_total(patient) * 10.0) / 10.0  # rounded up: the bound shown is enough
-    v = patient.get("v_total")
-    allowed = f">= {need:.1f} mL for this patient"
-    return InvalidValueError(
-        f"invalid value for 'v_total': {v:g} mL (allowed: {allowed}, the starting volumes of every "
-        "compartment but the systemic veins; raise v_total or lower the unstressed volumes vu_*)",
-        field="v_total",
-        value=f"{v:g}",
-        allowed=allowed,
-    )
 
 
 def _readonly(a: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -470,7 +470,30 @@ impl Cvs {
 /// the remainder would be negative.
 #[must_use]
 pub fn initial_state(p: &Params) -> Option<[f64; N_STATE]> {
-    use ix::{V_AO, V_LA, V_LV, V_PA, V_PU, V_RA, V_RV, V_SA, V_SV, V_VC};
+    let mut x = start_volumes(p);
+    x[ix::V_SV] = p.v_total - min_v_total(p);
+    if x[ix::V_SV] < 0.0 {
+        return None;
+    }
+    Some(x)
+}
+
+/// The least `v_total` (mL) from which [`initial_state`] can start `p`: the starting volumes of
+/// every compartment but the systemic veins.
+#[must_use]
+pub fn min_v_total(p: &Params) -> f64 {
+    let x = start_volumes(p);
+    ix::VOLUMES
+        .iter()
+        .filter(|&&i| i != ix::V_SV)
+        .map(|&i| x[i])
+        .sum()
+}
+
+/// The start state's volumes but the systemic veins' (left 0): each compartment at its unstressed
+/// volume plus the volume of a typical pressure, the chambers at fixed volumes.
+fn start_volumes(p: &Params) -> [f64; N_STATE] {
+    use ix::{V_AO, V_LA, V_LV, V_PA, V_PU, V_RA, V_RV, V_SA, V_VC};
     let mut x = [0.0; N_STATE];
     x[V_LA] = 60.0;
     x[V_RA] = 60.0;
@@ -481,16 +504,7 @@ pub fn initial_state(p: &Params) -> Option<[f64; N_STATE]> {
     x[V_VC] = p.vu_vc + 5.0 / p.e_vc;
     x[V_PA] = p.vu_pa + (15.0 - p.p_thor) / p.e_pa;
     x[V_PU] = p.vu_pu + (8.0 - p.p_thor) / p.e_pu;
-    let others: f64 = ix::VOLUMES
-        .iter()
-        .filter(|&&i| i != V_SV)
-        .map(|&i| x[i])
-        .sum();
-    x[V_SV] = p.v_total - others;
-    if x[V_SV] < 0.0 {
-        return None;
-    }
-    Some(x)
+    x
 }
 
 /// Sum of the compartment volumes, mL.

@@ -340,10 +340,15 @@ pub fn simulate_from(
         .map(|s| s.x)
         .or_else(|| cvs::initial_state(params))
         .ok_or_else(|| {
+            // Rounded up to 0.1 mL, so that the bound shown is enough.
+            let need = (cvs::min_v_total(params) * 10.0).ceil() / 10.0;
             Error::invalid(
                 "v_total",
                 params.v_total,
-                "large enough to fill the unstressed volumes of every compartment",
+                format!(
+                    ">= {need:.1} mL for this patient, the starting volumes of every compartment \
+                     but the systemic veins; raise v_total or lower the unstressed volumes vu_*"
+                ),
             )
         })?;
     let (h, n_sub) = choose_step(params, schedule, cfg);
