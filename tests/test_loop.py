@@ -10,8 +10,8 @@ import pytest
 
 import lvadcore as lv
 from lvadcore import _core
-from lvadcore.evaluate import evaluate
 from lvadcore.errors import InvalidValueError
+from lvadcore.evaluate import evaluate
 
 SHORT = lv.Protocol(kind="paper", t_pump_on=10.0, t_control=25.0, t_scenario=30.0, t_end=50.0)
 
