@@ -438,6 +438,21 @@ impl Cnn {
             .sum()
     }
 
+    /// Each member's layers and normalisation `[input_mean, input_std, output_mean, output_std]`
+    /// (what `crate::firmware` encodes).
+    #[must_use]
+    pub fn member_parts(&self) -> Vec<(&[Layer], [f64; 4])> {
+        self.nets
+            .iter()
+            .map(|n| {
+                (
+                    n.layers.as_slice(),
+                    [n.in_mean, n.in_std, n.out_mean, n.out_std],
+                )
+            })
+            .collect()
+    }
+
     /// The layers of the first (for a one-network file, the only) member.
     #[must_use]
     pub fn layers(&self) -> &[Layer] {

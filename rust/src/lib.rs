@@ -16,6 +16,7 @@ pub mod cnn;
 pub mod control;
 pub mod cvs;
 pub mod error;
+pub mod firmware;
 pub mod integrator;
 pub mod mfac;
 pub mod params;
