@@ -15,6 +15,7 @@ from lvadcore import __version__
 from lvadcore.commands import cohort, estimate, evaluate, params, reproduce, simulate, train
 from lvadcore.commands import conformal as conformal_cmd
 from lvadcore.commands import ensemble as ensemble_cmd
+from lvadcore.commands import export_firmware as export_firmware_cmd
 from lvadcore.commands import faults as faults_cmd
 from lvadcore.commands import recalibrate as recalibrate_cmd
 from lvadcore.commands import robustness as robustness_cmd
@@ -34,6 +35,7 @@ COMMANDS: tuple[Command, ...] = (simulate, params, cohort, train, ensemble_cmd, 
 COMMANDS += (robustness_cmd, conformal_cmd)  # estimator robustness and prediction intervals (issue 7)
 COMMANDS += (recalibrate_cmd,)  # affine output recalibration of a CNN file (issue 5)
 COMMANDS += (faults_cmd,)  # the fault campaign of the supervised loop (issue 7)
+COMMANDS += (export_firmware_cmd,)  # the CNN as const arrays for the embedded runtime (issue 40)
 
 # Exit codes: 2 for bad input (as argparse uses), 1 for a run that failed, 130 for Ctrl-C (128 + SIGINT,
 # as shells report it).
