@@ -22,7 +22,7 @@ EXT_MISSING := $(if $(wildcard python/lvadcore/_core*.so python/lvadcore/_core*.
 CARGO_ENV := PYO3_PYTHON=$(abspath $(PY))
 DEMO_OUT := demo-out
 
-.PHONY: help venv build demo demo-sim test lint wheel wheel-check stubtest bench clean ext-missing
+.PHONY: help venv build demo demo-sim test lint wheel wheel-check stubtest bench clean ext-missing firmware header
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
@@ -56,14 +56,23 @@ demo-sim: build ## the nominal patient at six speeds: table + figure in demo-out
 	@echo "demo files: $(abspath $(DEMO_OUT))/sim/demo_table.csv and $(abspath $(DEMO_OUT))/sim/demo_waveforms.png"
 
 # Chromium is optional: without it the browser test of the report skips (docs/development.md).
-test: build ## cargo test --release and pytest
+test: build firmware ## cargo test --release, the embedded runtime's static library, and pytest
 	$(CARGO_ENV) cargo test --release
 	$(PY) -m pytest -q -n 2 --dist loadgroup --durations=15
+
+# lvadcore-rt as a C static library (target/firmware/liblvadcore_rt.a): panic = "abort" needs its own
+# profile. tests/test_embedded.py links the C example (rust/rt/c/replay.c) against it with gcc.
+firmware: ## the embedded runtime's static library for the host (docs/embedded.md for Cortex-M)
+	cargo build -p lvadcore-rt-ffi --profile firmware
+
+header: ## regenerate rust/rt/include/lvadcore_rt.h with cbindgen (cargo install cbindgen)
+	cd rust/rt && cbindgen --config cbindgen.toml --output include/lvadcore_rt.h --quiet
 
 lint: venv ## cargo fmt --check, clippy -D warnings (with and without pyo3), ruff, mypy, stubtest
 	cargo fmt --all --check
 	$(CARGO_ENV) cargo clippy --all-targets -- -D warnings
 	$(CARGO_ENV) cargo clippy -p lvadcore --all-targets --features python -- -D warnings
+	cargo clippy -p lvadcore-rt-ffi --profile firmware -- -D warnings
 	$(VENV)/bin/ruff check python tests fuzz scripts benchmarks
 	$(VENV)/bin/ruff format --check python tests fuzz scripts benchmarks
 	$(VENV)/bin/mypy

@@ -51,6 +51,8 @@ const FLATTEN: u32 = 4;
 const LINEAR: u32 = 5;
 
 /// A model as const arrays (see the module docs for the format).
+///
+/// cbindgen:ignore
 #[derive(Debug, Clone, Copy)]
 pub struct Blob<'a> {
     pub arch: &'a [u32],

@@ -35,6 +35,17 @@ pub const LVAD_RT_MODE_OBSERVING: u32 = 0;
 pub const LVAD_RT_MODE_CONTROL: u32 = 1;
 pub const LVAD_RT_MODE_FALLBACK: u32 = 2;
 
+/// `last_cause` values (the simulator's `Cause::code`).
+pub const LVAD_RT_CAUSE_RECOVERED: i32 = 0;
+pub const LVAD_RT_CAUSE_NON_FINITE: i32 = 1;
+pub const LVAD_RT_CAUSE_OUT_OF_RANGE: i32 = 2;
+pub const LVAD_RT_CAUSE_STUCK: i32 = 3;
+pub const LVAD_RT_CAUSE_NO_PEAK: i32 = 4;
+pub const LVAD_RT_CAUSE_FLOW_LOST: i32 = 5;
+pub const LVAD_RT_CAUSE_FLOW_STUCK: i32 = 6;
+pub const LVAD_RT_CAUSE_FLOW_NOISY: i32 = 7;
+pub const LVAD_RT_CAUSE_SUCTION: i32 = 8;
+
 /// Bytes of state storage: at least `size_of` the runtime (checked at compile time).
 pub const LVAD_RT_STATE_WORDS: usize = 4096;
 const STATE_MAGIC: u32 = 0x4C56_5354;
@@ -86,7 +97,7 @@ pub struct LvadRtStatus {
     pub limited: u64,
     pub spikes_rejected: u64,
     pub mode: u32,
-    /// Cause code of the last mode change (docs/embedded.md), -1 if none.
+    /// `LVAD_RT_CAUSE_*` of the last mode change, -1 if none.
     pub last_cause: i32,
     pub held_preload_mmhg: f32,
     pub target_mmhg: f32,

@@ -14,6 +14,8 @@ use crate::real::Real;
 use crate::supervisor::{Mode, SupervisorSettings, SPEED_MAX_RPM, SPEED_MIN_RPM};
 
 /// The CNN as an [`Estimator`]: a checked layout, its weights and the streaming engine.
+///
+/// cbindgen:ignore
 #[derive(Debug, Clone)]
 pub struct CnnEstimator<T: Real, W: AsRef<[f32]>> {
     pub layout: Layout,
@@ -71,11 +73,15 @@ impl<T: Real, W: AsRef<[f32]>> Estimator<T> for CnnEstimator<T, W> {
     }
 }
 
+/// Values of `ffdl_phi1` and `ffdl_rho`: `2 x MAX_ORDER` (cbindgen needs a plain number).
+pub const LVAD_RT_FFDL_TERMS: usize = 32;
+const _: () = assert!(LVAD_RT_FFDL_TERMS == 2 * MAX_ORDER);
+
 /// Which law the runtime runs (`LvadRtConfig.law`).
-pub const LAW_FFDL: u32 = 0;
-pub const LAW_CFDL: u32 = 1;
-pub const LAW_PI: u32 = 2;
-pub const LAW_CONSTANT: u32 = 3;
+pub const LVAD_RT_LAW_FFDL: u32 = 0;
+pub const LVAD_RT_LAW_CFDL: u32 = 1;
+pub const LVAD_RT_LAW_PI: u32 = 2;
+pub const LVAD_RT_LAW_CONSTANT: u32 = 3;
 
 /// Everything that configures the runtime (C: `LvadRtConfig`; fill it with
 /// `lvad_rt_config_default`, then change fields). Units: Hz, rpm, mmHg, L/min, s.
@@ -86,7 +92,7 @@ pub struct Config {
     pub fs_hz: f32,
     /// rpm per unit of the law's output (default 10).
     pub u_scale: f32,
-    /// `LAW_FFDL` (0), `LAW_CFDL` (1), `LAW_PI` (2) or `LAW_CONSTANT` (3).
+    /// `LVAD_RT_LAW_FFDL` (0), `LVAD_RT_LAW_CFDL` (1), `LVAD_RT_LAW_PI` (2) or `LVAD_RT_LAW_CONSTANT` (3).
     pub law: u32,
     /// 0: the law runs every sample; 1: once per beat.
     pub per_beat: u32,
@@ -96,15 +102,15 @@ pub struct Config {
     /// CNN input columns per `step` (0: the whole estimate in the sample that confirms a peak;
     /// else at least 12: the estimate is spread over the following samples).
     pub cnn_columns_per_sample: u32,
-    /// FFDL-MFAC orders (1..=16) and settings; `phi1` and `rho` hold `ly + lu` values.
+    /// FFDL-MFAC orders (1..=16) and settings; `ffdl_phi1` and `ffdl_rho` hold `ly + lu` used values.
     pub ffdl_ly: u32,
     pub ffdl_lu: u32,
     pub mu: f32,
     pub lambda: f32,
     pub eta: f32,
     pub eps: f32,
-    pub ffdl_phi1: [f32; 2 * MAX_ORDER],
-    pub ffdl_rho: [f32; 2 * MAX_ORDER],
+    pub ffdl_phi1: [f32; LVAD_RT_FFDL_TERMS],
+    pub ffdl_rho: [f32; LVAD_RT_FFDL_TERMS],
     /// CFDL-MFAC (uses `mu`, `lambda`, `eta`, `eps` too).
     pub cfdl_phi1: f32,
     pub cfdl_rho: f32,
@@ -137,7 +143,7 @@ impl Default for Config {
         Config {
             fs_hz: 200.0,
             u_scale: 10.0,
-            law: LAW_FFDL,
+            law: LVAD_RT_LAW_FFDL,
             per_beat: 0,
             target_from_estimates: 0,
             cnn_columns_per_sample: 0,
@@ -186,7 +192,7 @@ impl Config {
         let limits = Some((T::of(SPEED_MIN_RPM) / k, T::of(SPEED_MAX_RPM) / k));
         let f = |v: f32| T::from_f32(v);
         Ok(match self.law {
-            LAW_FFDL => {
+            LVAD_RT_LAW_FFDL => {
                 let mut s = FfdlSettings::<T> {
                     ly: self.ffdl_ly as usize,
                     lu: self.ffdl_lu as usize,
@@ -203,7 +209,7 @@ impl Config {
                 }
                 Law::Ffdl(FfdlMfac::new(s)?)
             }
-            LAW_CFDL => Law::Cfdl(CfdlMfac::new(CfdlSettings {
+            LVAD_RT_LAW_CFDL => Law::Cfdl(CfdlMfac::new(CfdlSettings {
                 mu: f(self.mu),
                 lambda: f(self.lambda),
                 eta: f(self.eta),
@@ -213,14 +219,14 @@ impl Config {
                 limits,
                 ..CfdlSettings::default()
             })?),
-            LAW_PI => Law::Pi(Pi::new(
+            LVAD_RT_LAW_PI => Law::Pi(Pi::new(
                 f(self.pi_kp),
                 f(self.pi_ki),
                 T::ONE / f(self.fs_hz),
                 T::ZERO,
                 limits,
             )?),
-            LAW_CONSTANT => Law::Constant,
+            LVAD_RT_LAW_CONSTANT => Law::Constant,
             _ => return Err(Error::Setting("law")),
         })
     }
@@ -239,7 +245,7 @@ impl Config {
             flow_stuck_s: self.flow_stuck_s,
             spike_lpm: self.spike_lpm,
             max_flow_noise: self.max_flow_noise,
-            suction_slope: if self.law == LAW_CONSTANT {
+            suction_slope: if self.law == LVAD_RT_LAW_CONSTANT {
                 0.0
             } else {
                 self.suction_slope
@@ -292,6 +298,8 @@ pub struct StepOut {
 }
 
 /// The firmware's loop.
+///
+/// cbindgen:ignore
 #[derive(Debug, Clone)]
 pub struct Runtime<W: AsRef<[f32]> = &'static [f32]> {
     pub lp: Loop<f32, CnnEstimator<f32, W>>,
