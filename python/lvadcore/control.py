@@ -44,6 +44,9 @@ UpdateRate = Literal["sample", "beat"]
 LAWS: tuple[Law, ...] = ("ffdl", "cfdl", "pi", "constant", "custom")
 FEEDBACKS: tuple[FeedbackSource, ...] = ("measured", "cnn")
 UPDATES: tuple[UpdateRate, ...] = ("sample", "beat")
+Precision = Literal["f64", "f32"]
+#: The real-time path's float type: f64, or f32 with the embedded runtime's streaming CNN (docs/embedded.md).
+PRECISIONS: tuple[Precision, ...] = ("f64", "f32")
 #: CNN inference kernel sets (`_core.CnnModel`, in order of preference): "auto" is the fastest this
 #: CPU runs.
 KERNELS: tuple[str, ...] = _core.KERNELS
@@ -146,6 +149,8 @@ class ControllerConfig:
               arguments (a class, say) returning a controller,
               an object with `step(t, preload, target, speed) -> rpm` (and optionally
               `reset(speed, preload)`), or a function of those four arguments
+    precision "f64" (default) or "f32": the loop in single precision with the embedded runtime's
+              streaming CNN, bit for bit what the firmware library computes (docs/embedded.md)
     """
 
     law: Law = "ffdl"
@@ -156,9 +161,11 @@ class ControllerConfig:
     update: UpdateRate = "sample"
     u_scale: float = _core.DEFAULT_U_SCALE
     factory: Callable[[], Any] | None = field(default=None, compare=False)
+    precision: Precision = "f64"
 
     def __post_init__(self) -> None:
         _choice("control law", self.law, LAWS)
+        _choice("precision", self.precision, PRECISIONS)
         _choice("feedback", self.feedback, FEEDBACKS)
         _choice("update rate", self.update, UPDATES)
         _choice("kernels", self.kernels, KERNELS)
@@ -262,6 +269,8 @@ class ControllerConfig:
             from lvadcore.loop import as_law
 
             d["callback"] = as_law(self.factory())  # a fresh controller for each job
+        if self.precision != "f64":
+            d["precision"] = self.precision
         return d
 
     def to_dict(self) -> dict[str, Any]:
@@ -275,6 +284,8 @@ class ControllerConfig:
             "update": self.update,
             "u_scale": self.u_scale,
             **({"factory": _qualname(self.factory)} if self.factory is not None else {}),
+            # Only when not the default, so the records of f64 runs are unchanged.
+            **({"precision": self.precision} if self.precision != "f64" else {}),
         }
 
 
@@ -286,6 +297,7 @@ __all__ = [
     "FEEDBACKS",
     "LAWS",
     "PAPER_FFDL",
+    "PRECISIONS",
     "REPORTED_NAME",
     "SETTINGS",
     "UPDATES",

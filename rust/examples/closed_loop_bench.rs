@@ -57,6 +57,7 @@ fn main() {
             impairments: Impairments::default(),
             target: TargetSource::Feedback,
             u_scale: lvadcore::closed_loop::DEFAULT_U_SCALE,
+            precision: lvadcore::closed_loop::Precision::F64,
         };
         let mut times = Vec::with_capacity(reps);
         for _ in 0..reps {

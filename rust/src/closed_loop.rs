@@ -1,25 +1,31 @@
-//! The real-time preload control loop (paper Fig. 1): at the 200 Hz sample clock the pump-flow
-//! sample enters a ring buffer and the causal peak detector; at each detected peak the CNN
-//! estimates preload from the 600 samples ending at the peak; the estimate (or, for the measured
-//! loop, the LVEDP at each activation onset) is held until the next one; the control law runs per
-//! sample (default) or per beat and sets the speed, which the protocol limits to 1800-4000 rpm.
+//! The real-time preload control loop (paper Fig. 1), run by the runtime crate `lvadcore_rt` (its
+//! `controller` module docs give the rules): at the 200 Hz sample clock the pump-flow sample enters
+//! a ring buffer and the causal peak detector; at each detected peak the CNN estimates preload from
+//! the 600 samples ending at the peak; the estimate (or, for the measured loop, the LVEDP at each
+//! activation onset) is held until the next one; the control law runs per sample (default) or per
+//! beat and sets the speed, which the supervisor and the protocol limit to 1800-4000 rpm.
 //!
 //! Sign convention (model-reference 6.4): the plant gain d(preload)/d(speed) is negative while
 //! phi(1) > 0, so the laws see y = -preload and y* = -target. The measured and the estimated loops
-//! are this same code with a different `Feedback`. No allocation per sample: the ring buffer, the
-//! window and the CNN workspace are allocated once (the estimate log grows once per beat).
+//! are this same code with a different `Feedback`. What is the simulator's own here: the signal
+//! impairments (between the plant and the loop, and between the CNN and the loop), the estimate and
+//! mode-change logs (which grow once per beat), and the choice of float type ([`Precision`]): f64
+//! (default), or f32 with the runtime's streaming CNN, exactly what firmware runs.
 
 use std::sync::Arc;
 
-use crate::beats::PeakDetector;
+use lvadcore_rt::runtime::CnnEstimator;
+use lvadcore_rt::{
+    Estimator, Hooks, Law as RtLaw, Loop, LoopSettings, Real, TargetSource as RtTarget, Window,
+};
+
 use crate::cnn::{Cnn, Workspace};
 use crate::control::Controller;
 use crate::error::{Error, Result};
-use crate::mfac::{CfdlMfac, CfdlSettings, FfdlMfac, FfdlSettings, Pi};
+use crate::firmware::FirmwareModel;
+use crate::mfac::{rt_error, CfdlSettings, FfdlSettings};
 use crate::sim::SampleObs;
-use crate::supervisor::{
-    flow_noise_sd, Cause, Impairer, Impairments, Mode, ModeChange, Supervisor, SupervisorSettings,
-};
+use crate::supervisor::{Impairer, Impairments, ModeChange, SupervisorSettings};
 
 /// Where the loop's preload comes from.
 #[derive(Debug, Clone)]
@@ -34,79 +40,13 @@ pub enum Feedback {
 /// `law = "custom"`). It works in rpm and mmHg, not in the laws' `u` and `y = -preload`: the loop
 /// calls `step` once per update with the held preload, the target and the speed applied over the
 /// previous interval, and applies the returned command (rpm) through the supervisor's limits. A
-/// non-finite command holds the speed.
+/// non-finite command holds the speed. (In the runtime it is `Law::External`, reached through the
+/// loop's hooks.)
 pub trait CustomLaw: Send + Sync + std::fmt::Debug {
     /// The controller takes over, or recovers after a fallback, at `speed` rpm with `preload` mmHg.
     fn reset(&self, speed: f64, preload: f64);
     /// The speed command (rpm) at time `t` (s).
     fn step(&self, t: f64, preload: f64, target: f64, speed: f64) -> f64;
-}
-
-/// The control law.
-#[derive(Debug, Clone)]
-pub enum Law {
-    Ffdl(FfdlMfac),
-    Cfdl(CfdlMfac),
-    Pi(Pi),
-    Constant,
-    /// A law from outside the crate, in rpm (`u_scale` 1).
-    Custom(Arc<dyn CustomLaw>),
-}
-
-impl Law {
-    pub fn ffdl(settings: FfdlSettings) -> Result<Self> {
-        FfdlMfac::new(settings).map(Law::Ffdl)
-    }
-
-    pub fn cfdl(settings: CfdlSettings) -> Result<Self> {
-        CfdlMfac::new(settings).map(Law::Cfdl)
-    }
-
-    fn reset(&mut self, u0: f64, y0: f64) {
-        match self {
-            Law::Ffdl(c) => c.reset(u0, y0),
-            Law::Cfdl(c) => c.reset(u0, y0),
-            Law::Pi(c) => c.reset(u0),
-            Law::Constant => {}
-            Law::Custom(c) => c.reset(u0, -y0),
-        }
-    }
-
-    /// The law's output at `t` for `y = -preload`, `y_ref = -target` and the output `hold` in force.
-    fn step(&mut self, t: f64, y: f64, y_ref: f64, hold: f64) -> f64 {
-        match self {
-            Law::Ffdl(c) => c.step(y, y_ref),
-            Law::Cfdl(c) => c.step(y, y_ref),
-            Law::Pi(c) => c.step(y, y_ref),
-            Law::Constant => hold,
-            Law::Custom(c) => {
-                let u = c.step(t, -y, -y_ref, hold);
-                if u.is_finite() {
-                    u
-                } else {
-                    hold
-                }
-            }
-        }
-    }
-
-    fn override_last_output(&mut self, u: f64) {
-        match self {
-            Law::Ffdl(c) => c.override_last_output(u),
-            Law::Cfdl(c) => c.override_last_output(u),
-            Law::Pi(_) | Law::Constant | Law::Custom(_) => {}
-        }
-    }
-
-    fn name(&self) -> &'static str {
-        match self {
-            Law::Ffdl(_) => "ffdl-mfac",
-            Law::Cfdl(_) => "cfdl-mfac",
-            Law::Pi(_) => "pi",
-            Law::Constant => "constant",
-            Law::Custom(_) => "custom",
-        }
-    }
 }
 
 /// Where the target preload comes from when the controller takes over.
@@ -120,11 +60,26 @@ pub enum TargetSource {
     Feedback,
 }
 
-/// When the law runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum UpdateRate {
-    PerSample,
-    PerBeat,
+pub use lvadcore_rt::UpdateRate;
+
+/// The float type of the real-time path.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Precision {
+    /// f64 throughout, the CNN on the simulator's SIMD kernels (the default: the paper's tables).
+    #[default]
+    F64,
+    /// f32 throughout and the runtime's streaming CNN: bit for bit what `liblvadcore_rt.a` computes.
+    F32,
+}
+
+impl Precision {
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            Precision::F64 => "f64",
+            Precision::F32 => "f32",
+        }
+    }
 }
 
 /// One CNN estimate with the measured preload of the beat it belongs to.
@@ -136,50 +91,11 @@ pub struct Estimate {
     pub measured: f64,
 }
 
-const RING: usize = 1024;
-
 /// Default rpm per unit of the law's output: the paper does not state the unit of u, and with u in
 /// rpm the per-sample FFDL-MFAC of the paper's settings moves the speed too slowly to keep preload
 /// out of congestion in this reconstruction, while u in krpm oscillates between the limits; 10 rpm
 /// per unit tracks every Table II scenario on the nominal patient (sweep in docs/model.md).
 pub const DEFAULT_U_SCALE: f64 = 10.0;
-
-/// Preload-feedback speed controller for the protocol's controller slot.
-pub struct PreloadController {
-    law: Law,
-    feedback: Feedback,
-    rate: UpdateRate,
-    u_scale: f64,
-    fs: f64,
-    detector: PeakDetector,
-    ring: Box<[f64; RING]>,
-    n: u64,
-    window: Vec<f64>,
-    scratch: Vec<f64>,
-    q_prev: f64,
-    beat_max_drop: f64,
-    last_peak: Option<u64>,
-    beat_buf: Vec<f64>,
-    ws: Option<Workspace>,
-    last_onset: Option<(f64, f64)>,
-    held: f64,
-    fresh: bool,
-    target: f64,
-    speed: f64,
-    /// The law's last command (rpm), held between its updates while the supervisor's slew limit
-    /// moves the applied speed toward it; NaN before the first update and after a fallback.
-    command: f64,
-    started: bool,
-    supervisor: Supervisor,
-    impairer: Impairer,
-    target_source: TargetSource,
-    recent: [f64; 5],
-    n_recent: usize,
-    last_value_t: f64,
-    value_interval: f64,
-    /// Every CNN estimate (from t = 0), paired with the measured preload of its beat.
-    pub estimates: Vec<Estimate>,
-}
 
 /// What a closed-loop run reports besides the simulation.
 #[derive(Debug, Clone, Default)]
@@ -194,316 +110,235 @@ pub struct LoopReport {
     pub fault_seen_t: f64,
 }
 
-impl PreloadController {
-    /// `u_scale` is the speed (rpm) of one unit of the law's output: 1 = the law works in rpm,
-    /// 1000 = in krpm (model-reference 6.4, option c).
-    pub fn new(
-        law: Law,
-        feedback: Feedback,
-        rate: UpdateRate,
-        u_scale: f64,
-        fs: f64,
-    ) -> Result<Self> {
-        let off = SupervisorSettings {
-            enabled: false,
-            ..SupervisorSettings::default()
-        };
-        Self::with_safety(
-            law,
-            feedback,
-            rate,
-            u_scale,
-            fs,
-            off,
-            Impairments::default(),
-        )
+/// The simulator's SIMD CNN as the runtime's estimator (f64 windows).
+#[derive(Debug, Clone)]
+pub struct HostCnn {
+    model: Arc<Cnn>,
+    ws: Workspace,
+    window: Vec<f64>,
+}
+
+impl HostCnn {
+    #[must_use]
+    pub fn new(model: Arc<Cnn>) -> Self {
+        HostCnn {
+            ws: model.workspace(),
+            window: vec![0.0; model.input_len()],
+            model,
+        }
+    }
+}
+
+impl Estimator<f64> for HostCnn {
+    fn input_len(&self) -> usize {
+        self.model.input_len()
     }
 
-    /// A controller with a supervisor and signal impairments.
-    pub fn with_safety(
-        law: Law,
-        feedback: Feedback,
-        rate: UpdateRate,
-        u_scale: f64,
-        fs: f64,
-        supervisor: SupervisorSettings,
-        impairments: Impairments,
-    ) -> Result<Self> {
-        if !(fs.is_finite() && fs > 0.0) {
-            return Err(Error::invalid("fs", fs, "finite, > 0 Hz"));
+    fn begin(&mut self) {}
+
+    fn resume(&mut self, window: Window<'_, f64>, _budget: usize) -> Option<Option<f64>> {
+        for (k, w) in self.window.iter_mut().enumerate() {
+            *w = window.get(k);
         }
-        if !(u_scale.is_finite() && (1e-3..=1e6).contains(&u_scale)) {
-            return Err(Error::invalid(
-                "u_scale",
-                u_scale,
-                "finite, 0.001 <= u_scale <= 1e6 rpm per unit",
-            ));
-        }
-        let (window, ws) = match &feedback {
-            Feedback::Cnn(m) => {
-                if m.input_len() >= RING {
-                    return Err(Error::invalid(
-                        "input_length",
-                        m.input_len() as f64,
-                        format!("< {RING} samples"),
-                    ));
-                }
-                (vec![0.0; m.input_len()], Some(m.workspace()))
-            }
-            Feedback::Measured => (Vec::new(), None),
-        };
-        Ok(PreloadController {
-            law,
-            feedback,
-            rate,
-            u_scale,
-            fs,
-            detector: PeakDetector::new(fs),
-            ring: Box::new([f64::NAN; RING]),
-            n: 0,
-            scratch: Vec::with_capacity(window.len()),
-            q_prev: f64::NAN,
-            beat_max_drop: 0.0,
-            last_peak: None,
-            beat_buf: Vec::with_capacity(RING),
-            window,
-            ws,
-            last_onset: None,
-            held: f64::NAN,
-            fresh: false,
-            target: f64::NAN,
-            speed: f64::NAN,
-            command: f64::NAN,
-            started: false,
-            supervisor: Supervisor::new(supervisor)?,
-            impairer: Impairer::new(impairments)?,
-            target_source: TargetSource::Measured,
-            recent: [f64::NAN; 5],
-            n_recent: 0,
-            last_value_t: f64::NAN,
-            value_interval: 1.0,
-            estimates: Vec::with_capacity(256),
+        Some(self.model.predict(&self.window, &mut self.ws).ok())
+    }
+}
+
+/// The runtime's CNN on weights the simulator owns.
+pub type FirmwareCnn = CnnEstimator<f32, Arc<[f32]>>;
+
+/// The impairments between the CNN and the loop, the estimate log, and a custom law.
+struct Tap<'a> {
+    impairer: &'a mut Impairer,
+    estimates: &'a mut Vec<Estimate>,
+    t: f64,
+    fs: f64,
+    last_onset: Option<(f64, f64)>,
+    custom: Option<&'a Arc<dyn CustomLaw>>,
+}
+
+impl<T: Real> Hooks<T> for Tap<'_> {
+    fn estimate(&mut self, peak: u64, v: T) -> T {
+        let (t_onset, measured) = self.last_onset.unwrap_or((f64::NAN, f64::NAN));
+        let seen = self.impairer.estimate(self.t, v.to_f64());
+        self.estimates.push(Estimate {
+            t_peak: peak as f64 / self.fs,
+            t_onset,
+            estimate: seen,
+            measured,
+        });
+        T::of(seen)
+    }
+
+    fn law_step(&mut self, preload: T, target: T, speed: T) -> T {
+        self.custom.map_or(speed, |c| {
+            T::of(c.step(self.t, preload.to_f64(), target.to_f64(), speed.to_f64()))
         })
     }
 
-    /// Choose where the target comes from (default `Measured`).
-    #[must_use]
-    pub fn with_target_source(mut self, source: TargetSource) -> Self {
-        self.target_source = source;
-        self
+    fn law_reset(&mut self, speed: T, preload: T) {
+        if let Some(c) = self.custom {
+            c.reset(speed.to_f64(), preload.to_f64());
+        }
     }
+}
 
+/// The runtime's loop settings in float type `T`.
+fn settings<T: Real>(
+    fs: f64,
+    u_scale: f64,
+    feedback: lvadcore_rt::Feedback,
+    rate: UpdateRate,
+    target: TargetSource,
+) -> LoopSettings<T> {
+    LoopSettings {
+        fs: T::of(fs),
+        u_scale: T::of(u_scale),
+        feedback,
+        rate,
+        target_source: match target {
+            TargetSource::Measured => RtTarget::Given,
+            TargetSource::Feedback => RtTarget::Feedback,
+        },
+        cnn_columns_per_sample: 0,
+    }
+}
+
+/// The runtime's loop in one of its instantiations (boxed: each holds a ring buffer).
+enum Inner {
+    Measured64(Box<Loop<f64, lvadcore_rt::controller::NoEstimator>>),
+    Cnn64(Box<Loop<f64, HostCnn>>),
+    Measured32(Box<Loop<f32, lvadcore_rt::controller::NoEstimator>>),
+    Cnn32(Box<Loop<f32, FirmwareCnn>>),
+}
+
+/// Run `$body` with `$l` bound to the loop, whatever its type.
+macro_rules! with_loop {
+    ($inner:expr, $l:ident => $body:expr) => {
+        match $inner {
+            Inner::Measured64($l) => $body,
+            Inner::Cnn64($l) => $body,
+            Inner::Measured32($l) => $body,
+            Inner::Cnn32($l) => $body,
+        }
+    };
+}
+
+/// Preload-feedback speed controller for the protocol's controller slot.
+pub struct PreloadController {
+    inner: Inner,
+    name: &'static str,
+    fs: f64,
+    impairer: Impairer,
+    last_onset: Option<(f64, f64)>,
+    custom: Option<Arc<dyn CustomLaw>>,
+    /// Every CNN estimate (from t = 0), paired with the measured preload of its beat.
+    pub estimates: Vec<Estimate>,
+    modes: Vec<ModeChange>,
+}
+
+fn observe_in<T: Real, E: Estimator<T>>(
+    l: &mut Loop<T, E>,
+    obs: &SampleObs<'_>,
+    q: f64,
+    onset: Option<f64>,
+    tap: &mut Tap<'_>,
+    modes: &mut Vec<ModeChange>,
+) {
+    l.observe(T::of(q), onset.map(T::of), tap);
+    log_events(l, obs.t, modes);
+}
+
+fn log_events<T: Real, E: Estimator<T>>(l: &mut Loop<T, E>, t: f64, modes: &mut Vec<ModeChange>) {
+    for e in l.supervisor.events() {
+        modes.push(ModeChange {
+            t,
+            mode: e.mode,
+            cause: e.cause,
+        });
+    }
+    l.supervisor.clear_events();
+}
+
+impl PreloadController {
     /// The run's report (estimates, mode changes, supervised updates).
     #[must_use]
     pub fn into_report(self) -> LoopReport {
+        let (supervised, spikes_rejected) =
+            with_loop!(&self.inner, l => (l.supervisor.limited, l.supervisor.spikes_rejected));
         LoopReport {
             estimates: self.estimates,
-            modes: self.supervisor.log,
-            supervised: self.supervisor.limited,
-            spikes_rejected: self.supervisor.spikes_rejected,
+            modes: self.modes,
+            supervised,
+            spikes_rejected,
             fault_seen_t: self.impairer.first_effect,
-        }
-    }
-
-    /// A new feedback value (one per beat) at `t`, after impairment.
-    fn feedback_value(&mut self, t: f64, v: f64) {
-        if self.last_value_t.is_finite() {
-            let iv = t - self.last_value_t;
-            // The beat interval the "no value for more than N beats" check scales: an exponential
-            // average (weight 0.2) of intervals between feedback values, ignoring those outside
-            // 0.2-3 s (heart rates 20-300 /min) [ASSUMED; docs/model.md, supervisor].
-            if iv > 0.2 && iv < 3.0 {
-                self.value_interval = 0.8 * self.value_interval + 0.2 * iv;
-            }
-        }
-        self.last_value_t = t;
-        if self.started {
-            if let Some(cause) = self.supervisor.check_value(v) {
-                self.supervisor.fail(t, cause);
-                return;
-            }
-            if self.supervisor.valid(t) {
-                // Recovery: the law restarts from the applied speed and this value.
-                self.law.reset(self.speed / self.u_scale, -v);
-            }
-        }
-        if v.is_finite() {
-            self.held = v;
-            self.fresh = true;
-            if !self.started {
-                self.recent[self.n_recent % 5] = v;
-                self.n_recent += 1;
-            }
         }
     }
 
     /// The preload value the law currently sees (held between beats), mmHg.
     #[must_use]
     pub fn held_preload(&self) -> f64 {
-        self.held
-    }
-
-    /// Robust noise SD (L/min) of the flow samples after the previous detected peak up to `peak`
-    /// (0 when there are fewer than 20 or any is not finite).
-    fn beat_noise(&mut self, peak: u64) -> f64 {
-        let Some(prev) = self.last_peak else {
-            return 0.0;
-        };
-        let n = peak.saturating_sub(prev);
-        if n < 20 || self.n - prev > RING as u64 {
-            return 0.0;
-        }
-        self.beat_buf.clear();
-        for k in prev + 1..=peak {
-            self.beat_buf.push(self.ring[(k % RING as u64) as usize]);
-        }
-        if !self.beat_buf.iter().all(|v| v.is_finite()) {
-            return 0.0;
-        }
-        flow_noise_sd(&self.beat_buf, &mut self.scratch)
-    }
-
-    fn estimate_at(&mut self, peak: u64) -> Option<f64> {
-        let Feedback::Cnn(model) = &self.feedback else {
-            return None;
-        };
-        let l = self.window.len() as u64;
-        if peak + 1 < l || self.n - peak > (RING as u64) - l {
-            return None;
-        }
-        let first = peak + 1 - l;
-        for (k, w) in self.window.iter_mut().enumerate() {
-            *w = self.ring[((first + k as u64) % RING as u64) as usize];
-        }
-        if !self.window.iter().all(|v| v.is_finite()) {
-            return None;
-        }
-        let ws = self.ws.as_mut()?;
-        model.predict(&self.window, ws).ok()
+        with_loop!(&self.inner, l => l.held_preload().to_f64())
     }
 }
 
 impl Controller for PreloadController {
     fn observe(&mut self, obs: &SampleObs<'_>) {
         let q = self.impairer.flow(obs.t, obs.q_p);
-        if self.started && matches!(self.feedback, Feedback::Cnn(_)) {
-            // A lost or frozen flow sample is seen at once (the sensorless loop's only input).
-            if let Some(cause) = self.supervisor.check_flow(q, 1.0 / self.fs) {
-                self.supervisor.fail(obs.t, cause);
-            }
-        }
-        let q = if matches!(self.feedback, Feedback::Cnn(_)) {
-            self.supervisor.reject_spike(q)
-        } else {
-            q
-        };
-        if q.is_finite() {
-            if self.q_prev.is_finite() {
-                self.beat_max_drop = self.beat_max_drop.max(self.q_prev - q);
-            }
-            self.q_prev = q;
-        }
-        self.ring[(self.n % RING as u64) as usize] = q;
-        let peak = self.detector.push(q);
-        self.n += 1;
         if let Some(on) = obs.new_onset {
             self.last_onset = Some(on);
-            if matches!(self.feedback, Feedback::Measured) {
-                let v = self.impairer.estimate(obs.t, on.1);
-                self.feedback_value(obs.t, v);
-            }
         }
-        if let Some(p) = peak {
-            let estimate = self.estimate_at(p);
-            // Flow noise over the last beat (and, in the sensorless loop, over the CNN window):
-            // above max_flow_noise neither the estimate nor the slope-based suction test is trusted.
-            let limit = self.supervisor.s.max_flow_noise;
-            let noisy = limit > 0.0
-                && (self.beat_noise(p) > limit
-                    || (estimate.is_some()
-                        && flow_noise_sd(&self.window, &mut self.scratch) > limit));
-            self.last_peak = Some(p);
-            if let Some(est) = estimate {
-                let t_peak = p as f64 / self.fs;
-                let (t_onset, measured) = self.last_onset.unwrap_or((f64::NAN, f64::NAN));
-                let v = self.impairer.estimate(obs.t, est);
-                self.estimates.push(Estimate {
-                    t_peak,
-                    t_onset,
-                    estimate: v,
-                    measured,
-                });
-                if self.started && noisy {
-                    // The CNN saw noisier flow than it can read: this beat's value is not used.
-                    self.last_value_t = obs.t;
-                    self.supervisor.fail(obs.t, Cause::FlowNoisy);
-                } else {
-                    self.feedback_value(obs.t, v);
-                }
-            }
-            // After the beat's value, so that a suction beat never counts towards the recovery.
-            let slope = self.supervisor.s.suction_slope;
-            if self.started && !noisy && slope > 0.0 && self.beat_max_drop * self.fs > slope {
-                self.supervisor.suction(obs.t, self.speed);
-            }
-            self.beat_max_drop = 0.0;
-        }
+        let measured = matches!(self.inner, Inner::Measured64(_) | Inner::Measured32(_));
+        let onset = match obs.new_onset {
+            Some(on) if measured => Some(self.impairer.estimate(obs.t, on.1)),
+            _ => None,
+        };
+        let mut tap = Tap {
+            impairer: &mut self.impairer,
+            estimates: &mut self.estimates,
+            t: obs.t,
+            fs: self.fs,
+            last_onset: self.last_onset,
+            custom: self.custom.as_ref(),
+        };
+        with_loop!(&mut self.inner, l => observe_in(l, obs, q, onset, &mut tap, &mut self.modes));
     }
 
-    fn start(&mut self, _t: f64, speed: f64, target_preload: f64) {
-        let own = self.recent.iter().sum::<f64>() / 5.0;
-        self.target = match self.target_source {
-            TargetSource::Feedback if self.n_recent >= 5 && own.is_finite() => own,
-            _ => target_preload,
+    fn start(&mut self, t: f64, speed: f64, target_preload: f64) {
+        let mut tap = Tap {
+            impairer: &mut self.impairer,
+            estimates: &mut self.estimates,
+            t,
+            fs: self.fs,
+            last_onset: self.last_onset,
+            custom: self.custom.as_ref(),
         };
-        self.speed = speed;
-        self.command = f64::NAN;
-        self.started = true;
-        if !self.held.is_finite() {
-            self.held = target_preload;
-        }
-        self.law.reset(speed / self.u_scale, -self.held);
-        self.supervisor.fallback_speed = speed;
-        self.fresh = false;
+        with_loop!(&mut self.inner, l => l.start(
+            Real::of(speed),
+            Real::of(target_preload),
+            None,
+            &mut tap,
+        ));
     }
 
     fn update(&mut self, obs: &SampleObs<'_>, applied: f64) -> f64 {
-        let t = obs.t;
-        let since = t - self.last_value_t;
-        let missing = self.supervisor.s.max_missing_beats * self.value_interval;
-        if self.supervisor.mode == Mode::Control && (!since.is_finite() || since > missing) {
-            self.supervisor.fail(t, Cause::NoPeak);
-        }
-        let run = match self.rate {
-            UpdateRate::PerSample => true,
-            UpdateRate::PerBeat => self.fresh,
+        let mut tap = Tap {
+            impairer: &mut self.impairer,
+            estimates: &mut self.estimates,
+            t: obs.t,
+            fs: self.fs,
+            last_onset: self.last_onset,
+            custom: self.custom.as_ref(),
         };
-        let mut cmd = if self.command.is_finite() {
-            self.command
-        } else {
-            self.speed
-        };
-        if self.supervisor.mode == Mode::Fallback {
-            cmd = f64::NAN;
-            self.command = f64::NAN;
-        } else if run && self.held.is_finite() {
-            let u = self
-                .law
-                .step(t, -self.held, -self.target, self.speed / self.u_scale);
-            cmd = self.u_scale * u;
-            self.command = cmd;
-        }
-        self.fresh = false;
-        let u = self.supervisor.apply(cmd, applied, 1.0 / self.fs);
-        if self.supervisor.mode == Mode::Control {
-            self.law.override_last_output(u / self.u_scale);
-        }
-        self.speed = u;
-        u
+        with_loop!(&mut self.inner, l => {
+            let u = l.update(Real::of(applied), &mut tap).to_f64();
+            log_events(l, obs.t, &mut self.modes);
+            u
+        })
     }
 
     fn name(&self) -> &'static str {
-        self.law.name()
+        self.name
     }
 }
 
@@ -532,45 +367,149 @@ pub struct ControllerSpec {
     pub target: TargetSource,
     /// rpm per unit of the law's output (1 = rpm).
     pub u_scale: f64,
+    /// The float type of the real-time path (f64 unless asked).
+    pub precision: Precision,
 }
 
 impl ControllerSpec {
-    /// A fresh controller; the law's output limits are the pump's speed range, so what it
+    /// The law in float type `T`; its output limits are the pump's speed range, so what it
     /// remembers as u(k-1) is the applied speed.
-    pub fn build(&self, fs: f64) -> Result<PreloadController> {
-        let k = if matches!(self.law, LawSpec::Custom(_)) {
-            1.0
-        } else {
-            self.u_scale
-        };
+    fn law<T: Real>(&self, fs: f64) -> Result<RtLaw<T>> {
+        let k = self.scale();
         let limits = Some((
             crate::pump::SPEED_MIN_RPM / k,
             crate::pump::SPEED_MAX_RPM / k,
         ));
-        let law = match &self.law {
-            LawSpec::Ffdl(s) => Law::ffdl(FfdlSettings {
-                limits,
-                ..s.clone()
-            })?,
-            LawSpec::Cfdl(s) => Law::cfdl(CfdlSettings { limits, ..*s })?,
-            LawSpec::Pi { kp, ki } => Law::Pi(Pi::new(*kp, *ki, 1.0 / fs, 0.0, limits)?),
-            LawSpec::Constant => Law::Constant,
-            LawSpec::Custom(c) => Law::Custom(Arc::clone(c)),
-        };
+        Ok(match &self.law {
+            LawSpec::Ffdl(s) => RtLaw::Ffdl(
+                lvadcore_rt::FfdlMfac::new(
+                    FfdlSettings {
+                        limits,
+                        ..s.clone()
+                    }
+                    .to_rt()?,
+                )
+                .map_err(rt_error)?,
+            ),
+            LawSpec::Cfdl(s) => {
+                let s = CfdlSettings { limits, ..*s };
+                s.validate()?;
+                RtLaw::Cfdl(lvadcore_rt::CfdlMfac::new(s.to_rt()).map_err(rt_error)?)
+            }
+            LawSpec::Pi { kp, ki } => {
+                let p = crate::mfac::pi(*kp, *ki, 1.0 / fs, 0.0, limits)?;
+                RtLaw::Pi(
+                    lvadcore_rt::Pi::new(
+                        T::of(p.kp),
+                        T::of(p.ki),
+                        T::of(p.dt),
+                        T::of(p.u0),
+                        p.limits.map(|(a, b)| (T::of(a), T::of(b))),
+                    )
+                    .map_err(rt_error)?,
+                )
+            }
+            LawSpec::Constant => RtLaw::Constant,
+            LawSpec::Custom(_) => RtLaw::External,
+        })
+    }
+
+    /// rpm per unit of the law's output: a custom law works in rpm.
+    fn scale(&self) -> f64 {
+        if matches!(self.law, LawSpec::Custom(_)) {
+            1.0
+        } else {
+            self.u_scale
+        }
+    }
+
+    /// A fresh controller.
+    pub fn build(&self, fs: f64) -> Result<PreloadController> {
+        if !(fs.is_finite() && fs > 0.0) {
+            return Err(Error::invalid("fs", fs, "finite, > 0 Hz"));
+        }
+        if !(self.u_scale.is_finite() && (1e-3..=1e6).contains(&self.u_scale)) {
+            return Err(Error::invalid(
+                "u_scale",
+                self.u_scale,
+                "finite, 0.001 <= u_scale <= 1e6 rpm per unit",
+            ));
+        }
         let mut supervisor = self.supervisor;
         if matches!(self.law, LawSpec::Constant) {
             // The constant law is the contrast that keeps its speed: no suction response.
             supervisor.suction_slope = 0.0;
         }
-        Ok(PreloadController::with_safety(
-            law,
-            self.feedback.clone(),
-            self.rate,
-            k,
+        let impairer = Impairer::new(self.impairments)?;
+        let (feedback, estimated) = match &self.feedback {
+            Feedback::Measured => (lvadcore_rt::Feedback::Measured, None),
+            Feedback::Cnn(m) => {
+                if m.input_len() >= lvadcore_rt::RING {
+                    return Err(Error::invalid(
+                        "input_length",
+                        m.input_len() as f64,
+                        format!("< {} samples", lvadcore_rt::RING),
+                    ));
+                }
+                (lvadcore_rt::Feedback::Estimated, Some(m))
+            }
+        };
+        let (u, r, t) = (self.scale(), self.rate, self.target);
+        let inner = match (self.precision, estimated) {
+            (Precision::F64, None) => Inner::Measured64(Box::new(
+                Loop::new(
+                    self.law(fs)?,
+                    lvadcore_rt::controller::NoEstimator,
+                    settings(fs, u, feedback, r, t),
+                    supervisor.to_rt()?,
+                )
+                .map_err(rt_error)?,
+            )),
+            (Precision::F64, Some(m)) => Inner::Cnn64(Box::new(
+                Loop::new(
+                    self.law(fs)?,
+                    HostCnn::new(m.clone()),
+                    settings(fs, u, feedback, r, t),
+                    supervisor.to_rt()?,
+                )
+                .map_err(rt_error)?,
+            )),
+            (Precision::F32, None) => Inner::Measured32(Box::new(
+                Loop::new(
+                    self.law(fs)?,
+                    lvadcore_rt::controller::NoEstimator,
+                    settings(fs, u, feedback, r, t),
+                    supervisor.to_rt()?,
+                )
+                .map_err(rt_error)?,
+            )),
+            (Precision::F32, Some(m)) => {
+                let fw = FirmwareModel::from_cnn(m);
+                let layout = fw.layout()?;
+                Inner::Cnn32(Box::new(
+                    Loop::new(
+                        self.law(fs)?,
+                        CnnEstimator::new(layout, fw.weights),
+                        settings(fs, u, feedback, r, t),
+                        supervisor.to_rt()?,
+                    )
+                    .map_err(rt_error)?,
+                ))
+            }
+        };
+        let name = with_loop!(&inner, l => l.law.name());
+        Ok(PreloadController {
+            inner,
+            name,
             fs,
-            supervisor,
-            self.impairments,
-        )?
-        .with_target_source(self.target))
+            impairer,
+            last_onset: None,
+            custom: match &self.law {
+                LawSpec::Custom(c) => Some(Arc::clone(c)),
+                _ => None,
+            },
+            estimates: Vec::with_capacity(256),
+            modes: Vec::with_capacity(16),
+        })
     }
 }

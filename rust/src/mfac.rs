@@ -16,6 +16,12 @@
 //!
 //! Conventions: histories start at zero, phi at phi(1); the first step's dy is y - y0 (u0, y0
 //! default 0); with output limits the limited value is what the controller remembers as u(k-1).
+//!
+//! The laws themselves are the runtime's (`lvadcore_rt::laws`, fixed-size state, orders up to
+//! `MAX_ORDER`); here are their settings as the simulator and Python take them, with the
+//! validation that words the errors, and f64 handles on the runtime's code.
+
+use lvadcore_rt::MAX_ORDER;
 
 use crate::error::{Error, Result};
 
@@ -75,18 +81,18 @@ fn check_limits(limits: Option<(f64, f64)>, u0: f64) -> Result<()> {
 
 impl FfdlSettings {
     pub fn validate(&self) -> Result<()> {
-        if !(1..=50).contains(&self.ly) {
+        if !(1..=MAX_ORDER).contains(&self.ly) {
             return Err(Error::invalid(
                 "ly",
                 self.ly as f64,
-                "integer, 1 <= ly <= 50",
+                format!("integer, 1 <= ly <= {MAX_ORDER}"),
             ));
         }
-        if !(1..=50).contains(&self.lu) {
+        if !(1..=MAX_ORDER).contains(&self.lu) {
             return Err(Error::invalid(
                 "lu",
                 self.lu as f64,
-                "integer, 1 <= lu <= 50",
+                format!("integer, 1 <= lu <= {MAX_ORDER}"),
             ));
         }
         positive("mu", self.mu)?;
@@ -129,46 +135,67 @@ impl FfdlSettings {
     }
 }
 
-/// Full-form dynamic-linearisation MFAC.
+impl FfdlSettings {
+    /// The runtime's settings in float type `T` (validated here first, with messages).
+    pub fn to_rt<T: lvadcore_rt::Real>(&self) -> Result<lvadcore_rt::FfdlSettings<T>> {
+        self.validate()?;
+        let mut r = lvadcore_rt::FfdlSettings::<T> {
+            ly: self.ly,
+            lu: self.lu,
+            mu: T::of(self.mu),
+            lambda: T::of(self.lambda),
+            eta: T::of(self.eta),
+            eps: T::of(self.eps),
+            u0: T::of(self.u0),
+            y0: T::of(self.y0),
+            limits: self.limits.map(|(lo, hi)| (T::of(lo), T::of(hi))),
+            ..lvadcore_rt::FfdlSettings::default()
+        };
+        for i in 0..self.ly + self.lu {
+            r.phi1[i] = T::of(self.phi1[i]);
+            r.rho[i] = T::of(self.rho[i]);
+        }
+        r.validate().map_err(rt_error)?;
+        Ok(r)
+    }
+}
+
+/// A setting the runtime refused that the checks above let through (kept in step with them).
+pub(crate) fn rt_error(e: lvadcore_rt::Error) -> Error {
+    Error::InvalidValue {
+        field: e.message().into(),
+        value: "(runtime)".into(),
+        allowed: "what lvadcore_rt accepts".into(),
+    }
+}
+
+/// Full-form dynamic-linearisation MFAC (the runtime's, in f64).
 #[derive(Debug, Clone)]
 pub struct FfdlMfac {
     s: FfdlSettings,
-    phi: Vec<f64>,
-    dy_hist: Vec<f64>,
-    du_hist: Vec<f64>,
-    y_prev: f64,
-    u_prev: f64,
-    /// Number of resets of the pseudo-gradient so far.
-    pub resets: u64,
+    inner: lvadcore_rt::FfdlMfac<f64>,
 }
 
 impl FfdlMfac {
     pub fn new(settings: FfdlSettings) -> Result<Self> {
-        settings.validate()?;
-        let (ly, lu) = (settings.ly, settings.lu);
-        Ok(FfdlMfac {
-            phi: settings.phi1.clone(),
-            dy_hist: vec![0.0; ly],
-            du_hist: vec![0.0; lu],
-            y_prev: settings.y0,
-            u_prev: settings.u0,
-            resets: 0,
-            s: settings,
-        })
+        let inner = lvadcore_rt::FfdlMfac::new(settings.to_rt()?).map_err(rt_error)?;
+        Ok(FfdlMfac { s: settings, inner })
     }
 
     /// Restart from (u0, y0) with zero histories and phi(1).
     pub fn reset(&mut self, u0: f64, y0: f64) {
-        self.phi.clone_from(&self.s.phi1);
-        self.dy_hist.iter_mut().for_each(|v| *v = 0.0);
-        self.du_hist.iter_mut().for_each(|v| *v = 0.0);
-        self.u_prev = u0;
-        self.y_prev = y0;
+        self.inner.reset(u0, y0);
     }
 
     #[must_use]
     pub fn phi(&self) -> &[f64] {
-        &self.phi
+        self.inner.phi()
+    }
+
+    /// Number of resets of the pseudo-gradient so far.
+    #[must_use]
+    pub fn resets(&self) -> u64 {
+        self.inner.resets
     }
 
     #[must_use]
@@ -179,67 +206,12 @@ impl FfdlMfac {
     /// Replace the remembered u(k-1) by the value actually applied (after a supervisor's
     /// limits), correcting the latest delta-u accordingly.
     pub fn override_last_output(&mut self, u: f64) {
-        if let Some(d) = self.du_hist.first_mut() {
-            *d += u - self.u_prev;
-        }
-        self.u_prev = u;
+        self.inner.override_last_output(u);
     }
 
     /// One control step with output `y` and reference `y_ref`; returns u(k).
     pub fn step(&mut self, y: f64, y_ref: f64) -> f64 {
-        let (ly, lu) = (self.s.ly, self.s.lu);
-        let dy = y - self.y_prev;
-        // dH(k-1) = [dy(k-1)..dy(k-Ly), du(k-1)..du(k-Lu)]
-        let dh_norm2: f64 = self
-            .dy_hist
-            .iter()
-            .chain(&self.du_hist)
-            .map(|v| v * v)
-            .sum();
-        let pred: f64 = self
-            .phi
-            .iter()
-            .zip(self.dy_hist.iter().chain(&self.du_hist))
-            .map(|(p, d)| p * d)
-            .sum();
-        let gain = self.s.eta * (dy - pred) / (self.s.mu + dh_norm2);
-        for (p, d) in self
-            .phi
-            .iter_mut()
-            .zip(self.dy_hist.iter().chain(&self.du_hist))
-        {
-            *p += gain * d;
-        }
-        let phi_norm = self.phi.iter().map(|v| v * v).sum::<f64>().sqrt();
-        let sign_flip = self.phi[ly].signum() != self.s.phi1[ly].signum() || self.phi[ly] == 0.0;
-        if phi_norm <= self.s.eps || dh_norm2.sqrt() <= self.s.eps || sign_flip {
-            self.phi.clone_from(&self.s.phi1);
-            self.resets += 1;
-        }
-        let rho = &self.s.rho;
-        let pu = self.phi[ly];
-        // Delta-y terms dy(k), dy(k-1), .., dy(k-Ly+1).
-        let mut bracket = rho[ly] * (y_ref - y);
-        let dys = std::iter::once(dy).chain(self.dy_hist.iter().copied());
-        for ((r, p), d) in rho[..ly].iter().zip(&self.phi[..ly]).zip(dys) {
-            bracket -= r * p * d;
-        }
-        // Delta-u terms du(k-1) .. du(k-Lu+1) for i = Ly+2 .. Ly+Lu.
-        for m in 1..lu {
-            bracket -= rho[ly + m] * self.phi[ly + m] * self.du_hist[m - 1];
-        }
-        let mut u = self.u_prev + pu * bracket / (self.s.lambda + pu * pu);
-        if let Some((lo, hi)) = self.s.limits {
-            u = u.clamp(lo, hi);
-        }
-        let du = u - self.u_prev;
-        self.dy_hist.rotate_right(1);
-        self.dy_hist[0] = dy;
-        self.du_hist.rotate_right(1);
-        self.du_hist[0] = du;
-        self.y_prev = y;
-        self.u_prev = u;
-        u
+        self.inner.step(y, y_ref)
     }
 }
 
@@ -273,19 +245,25 @@ impl Default for CfdlSettings {
     }
 }
 
-/// Compact-form dynamic-linearisation MFAC.
-#[derive(Debug, Clone)]
-pub struct CfdlMfac {
-    s: CfdlSettings,
-    phi: f64,
-    du_prev: f64,
-    y_prev: f64,
-    u_prev: f64,
-    pub resets: u64,
-}
+impl CfdlSettings {
+    /// The runtime's settings in float type `T`.
+    #[must_use]
+    pub fn to_rt<T: lvadcore_rt::Real>(&self) -> lvadcore_rt::CfdlSettings<T> {
+        lvadcore_rt::CfdlSettings {
+            mu: T::of(self.mu),
+            lambda: T::of(self.lambda),
+            eta: T::of(self.eta),
+            eps: T::of(self.eps),
+            phi1: T::of(self.phi1),
+            rho: T::of(self.rho),
+            u0: T::of(self.u0),
+            y0: T::of(self.y0),
+            limits: self.limits.map(|(lo, hi)| (T::of(lo), T::of(hi))),
+        }
+    }
 
-impl CfdlMfac {
-    pub fn new(s: CfdlSettings) -> Result<Self> {
+    pub fn validate(&self) -> Result<()> {
+        let s = self;
         positive("mu", s.mu)?;
         positive("lambda", s.lambda)?;
         positive("eps", s.eps)?;
@@ -301,104 +279,59 @@ impl CfdlMfac {
         if !s.y0.is_finite() {
             return Err(Error::invalid("y0", s.y0, "finite"));
         }
-        check_limits(s.limits, s.u0)?;
-        Ok(CfdlMfac {
-            phi: s.phi1,
-            du_prev: 0.0,
-            y_prev: s.y0,
-            u_prev: s.u0,
-            resets: 0,
-            s,
-        })
+        check_limits(s.limits, s.u0)
+    }
+}
+
+/// Compact-form dynamic-linearisation MFAC (the runtime's, in f64).
+#[derive(Debug, Clone)]
+pub struct CfdlMfac {
+    inner: lvadcore_rt::CfdlMfac<f64>,
+}
+
+impl CfdlMfac {
+    pub fn new(s: CfdlSettings) -> Result<Self> {
+        s.validate()?;
+        let inner = lvadcore_rt::CfdlMfac::new(s.to_rt()).map_err(rt_error)?;
+        Ok(CfdlMfac { inner })
     }
 
     pub fn reset(&mut self, u0: f64, y0: f64) {
-        self.phi = self.s.phi1;
-        self.du_prev = 0.0;
-        self.u_prev = u0;
-        self.y_prev = y0;
+        self.inner.reset(u0, y0);
     }
 
     #[must_use]
     pub fn phi(&self) -> f64 {
-        self.phi
+        self.inner.phi()
+    }
+
+    #[must_use]
+    pub fn resets(&self) -> u64 {
+        self.inner.resets
     }
 
     /// Replace the remembered u(k-1) by the value actually applied.
     pub fn override_last_output(&mut self, u: f64) {
-        self.du_prev += u - self.u_prev;
-        self.u_prev = u;
+        self.inner.override_last_output(u);
     }
 
     pub fn step(&mut self, y: f64, y_ref: f64) -> f64 {
-        let dy = y - self.y_prev;
-        let d = self.du_prev;
-        self.phi += self.s.eta * d * (dy - self.phi * d) / (self.s.mu + d * d);
-        if self.phi.abs() <= self.s.eps
-            || d.abs() <= self.s.eps
-            || self.phi.signum() != self.s.phi1.signum()
-        {
-            self.phi = self.s.phi1;
-            self.resets += 1;
-        }
-        let mut u = self.u_prev
-            + self.s.rho * self.phi * (y_ref - y) / (self.s.lambda + self.phi * self.phi);
-        if let Some((lo, hi)) = self.s.limits {
-            u = u.clamp(lo, hi);
-        }
-        self.du_prev = u - self.u_prev;
-        self.u_prev = u;
-        self.y_prev = y;
-        u
+        self.inner.step(y, y_ref)
     }
 }
 
 /// Discrete PI controller `u = u0 + kp e + ki sum(e) dt` with e = y_ref - y; the integrator stops
-/// while the output is limited (conditional anti-windup).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Pi {
-    pub kp: f64,
-    pub ki: f64,
-    pub dt: f64,
-    pub u0: f64,
-    pub limits: Option<(f64, f64)>,
-    integral: f64,
-}
+/// while the output is limited (conditional anti-windup). The runtime's, in f64.
+pub type Pi = lvadcore_rt::Pi<f64>;
 
-impl Pi {
-    pub fn new(kp: f64, ki: f64, dt: f64, u0: f64, limits: Option<(f64, f64)>) -> Result<Self> {
-        for (n, v) in [("kp", kp), ("ki", ki)] {
-            if !v.is_finite() {
-                return Err(Error::invalid(n, v, "finite"));
-            }
-        }
-        positive("dt", dt)?;
-        check_limits(limits, u0)?;
-        Ok(Pi {
-            kp,
-            ki,
-            dt,
-            u0,
-            limits,
-            integral: 0.0,
-        })
-    }
-
-    pub fn reset(&mut self, u0: f64) {
-        self.u0 = u0;
-        self.integral = 0.0;
-    }
-
-    pub fn step(&mut self, y: f64, y_ref: f64) -> f64 {
-        let e = y_ref - y;
-        let trial = self.integral + e * self.dt;
-        let raw = self.u0 + self.kp * e + self.ki * trial;
-        match self.limits {
-            Some((lo, hi)) if raw < lo || raw > hi => raw.clamp(lo, hi),
-            _ => {
-                self.integral = trial;
-                raw
-            }
+/// Check PI settings with messages (`Pi::new` itself answers a runtime error code).
+pub fn pi(kp: f64, ki: f64, dt: f64, u0: f64, limits: Option<(f64, f64)>) -> Result<Pi> {
+    for (n, v) in [("kp", kp), ("ki", ki)] {
+        if !v.is_finite() {
+            return Err(Error::invalid(n, v, "finite"));
         }
     }
+    positive("dt", dt)?;
+    check_limits(limits, u0)?;
+    Pi::new(kp, ki, dt, u0, limits).map_err(rt_error)
 }

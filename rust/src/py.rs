@@ -15,7 +15,8 @@ use std::thread::JoinHandle;
 use crate::batch::{run_batch, BatchState, Job, JobKind, JobOutput};
 use crate::beats::Beat;
 use crate::closed_loop::{
-    ControllerSpec, CustomLaw, Feedback, LawSpec, TargetSource, UpdateRate, DEFAULT_U_SCALE,
+    ControllerSpec, CustomLaw, Feedback, LawSpec, Precision, TargetSource, UpdateRate,
+    DEFAULT_U_SCALE,
 };
 use crate::error::Error;
 use crate::integrator::Scheme;
@@ -427,6 +428,19 @@ fn controller_from_dict(d: &Bound<'_, PyDict>, cache: &mut ModelCache) -> PyResu
             return Err(err(py, &ex));
         }
     };
+    let precision: String = get(d, "precision", Some("f64".to_string()))?;
+    let precision = match precision.as_str() {
+        "f64" => Precision::F64,
+        "f32" => Precision::F32,
+        other => {
+            let ex = Error::UnknownName {
+                kind: "precision",
+                name: other.into(),
+                known: "f64, f32".into(),
+            };
+            return Err(err(py, &ex));
+        }
+    };
     Ok(ControllerSpec {
         law,
         feedback,
@@ -435,6 +449,7 @@ fn controller_from_dict(d: &Bound<'_, PyDict>, cache: &mut ModelCache) -> PyResu
         impairments,
         target,
         u_scale,
+        precision,
     })
 }
 
@@ -1013,7 +1028,7 @@ impl PyFfdl {
     /// Number of pseudo-gradient resets so far.
     #[getter]
     fn resets(&self) -> u64 {
-        self.inner.resets
+        self.inner.resets()
     }
 }
 
@@ -1071,7 +1086,7 @@ impl PyCfdl {
 
     #[getter]
     fn resets(&self) -> u64 {
-        self.inner.resets
+        self.inner.resets()
     }
 }
 
@@ -1095,7 +1110,7 @@ impl PyPi {
         u_max: Option<f64>,
     ) -> PyResult<Self> {
         let limits = limits_of(py, u_min, u_max)?;
-        crate::mfac::Pi::new(kp, ki, dt, u0, limits)
+        crate::mfac::pi(kp, ki, dt, u0, limits)
             .map(|inner| PyPi { inner })
             .map_err(|e| err(py, &e))
     }

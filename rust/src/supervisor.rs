@@ -26,7 +26,12 @@
 //! value, NaN. Noise uses a seeded xorshift64* generator with Box-Muller, so runs are reproducible.
 
 use crate::error::{Error, Result};
-use crate::pump::{SPEED_MAX_RPM, SPEED_MIN_RPM};
+
+/// The supervisor's default thresholds, defined (and justified) once, in the runtime.
+pub use lvadcore_rt::supervisor::{
+    DEFAULT_MAX_FLOW_NOISE, DEFAULT_SPIKE_LPM, DEFAULT_SUCTION_DROP_RPM,
+    DEFAULT_SUCTION_RECOVER_BEATS, DEFAULT_SUCTION_SLOPE,
+};
 
 /// Supervisor settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -165,107 +170,21 @@ impl SupervisorSettings {
     }
 }
 
-/// Default `spike_lpm` [ASSUMED; docs/reliability.md]: 1.3x the largest sample-to-sample change of
-/// clean simulated flow at 200 Hz (3.0 L/min, in suction), below the 5 L/min spikes of the campaign.
-pub const DEFAULT_SPIKE_LPM: f64 = 4.0;
-/// Default `max_flow_noise` [ASSUMED; docs/reliability.md]: 4x the largest robust noise SD of clean
-/// simulated flow over a CNN window (0.007 L/min).
-pub const DEFAULT_MAX_FLOW_NOISE: f64 = 0.03;
-/// Default `suction_slope` [ASSUMED; docs/reliability.md]: 1 L/min per 5 ms sample. On clean
-/// simulated closed-loop runs it flags 91 % of the beats with preload < 0 mmHg and 0.06 % of those
-/// with preload >= 2 mmHg (the abrupt flow drop when the suction resistance engages; only drops are
-/// tested, so a positive step of the signal is not read as suction;
-/// `scripts/supervisor_thresholds.py`).
-pub const DEFAULT_SUCTION_SLOPE: f64 = 200.0;
-/// Default `suction_drop_rpm` [ASSUMED; docs/model.md]: two slew-limited seconds of speed change.
-pub const DEFAULT_SUCTION_DROP_RPM: f64 = 200.0;
-/// Default `suction_recover_beats` [ASSUMED; docs/model.md]: about 25 s at 72 /min, so that a loop
-/// that drove into suction does not at once drive back into it.
-pub const DEFAULT_SUCTION_RECOVER_BEATS: u32 = 30;
-
 /// Robust white-noise SD of a sampled signal: the median absolute second difference divided by
-/// its value for unit white noise, 0.6745 * sqrt(6). Smooth waveforms have nearly zero second
-/// differences on most samples, so the median ignores their few sharp features (upstroke, notch)
-/// and measures the noise floor. `scratch` is reused (no allocation once it has grown).
+/// its value for unit white noise, 0.6745 * sqrt(6) (`lvadcore_rt::supervisor::flow_noise_sd`, the
+/// loop's own). `scratch` is reused (no allocation once it has grown).
 pub fn flow_noise_sd(x: &[f64], scratch: &mut Vec<f64>) -> f64 {
-    if x.len() < 3 {
-        return 0.0;
+    if scratch.len() < x.len() {
+        scratch.resize(x.len(), 0.0);
     }
-    scratch.clear();
-    scratch.extend(x.windows(3).map(|w| (w[2] - 2.0 * w[1] + w[0]).abs()));
-    let mid = scratch.len() / 2;
-    let (_, m, _) = scratch.select_nth_unstable_by(mid, f64::total_cmp);
-    *m / (0.674_489_750_196_081_7 * 6f64.sqrt())
+    lvadcore_rt::supervisor::flow_noise_sd(x.len(), |i| x[i], scratch)
 }
 
-/// Operating mode.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Mode {
-    Control,
-    Fallback,
-}
+/// The mode, the causes of its changes and the supervisor itself are the runtime's: the
+/// simulator's closed loop runs `lvadcore_rt`'s real-time path.
+pub use lvadcore_rt::supervisor::{Cause, Mode, Supervisor};
 
-/// Why the mode changed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Cause {
-    NonFinite,
-    OutOfRange,
-    Stuck,
-    NoPeak,
-    FlowLost,
-    FlowStuck,
-    FlowNoisy,
-    Suction,
-    Recovered,
-}
-
-impl Cause {
-    #[must_use]
-    pub fn name(self) -> &'static str {
-        match self {
-            Cause::NonFinite => "non-finite estimate",
-            Cause::OutOfRange => "estimate outside the training range",
-            Cause::Stuck => "estimate stuck",
-            Cause::NoPeak => "no pump-flow peak",
-            Cause::FlowLost => "pump-flow sample lost",
-            Cause::FlowStuck => "pump-flow signal stuck",
-            Cause::FlowNoisy => "pump-flow noise above max_flow_noise",
-            Cause::Suction => "suction detected in the pump flow",
-            Cause::Recovered => "recovered",
-        }
-    }
-
-    /// Every cause, in code order.
-    pub const ALL: [Cause; 9] = [
-        Cause::Recovered,
-        Cause::NonFinite,
-        Cause::OutOfRange,
-        Cause::Stuck,
-        Cause::NoPeak,
-        Cause::FlowLost,
-        Cause::FlowStuck,
-        Cause::FlowNoisy,
-        Cause::Suction,
-    ];
-
-    /// Stable numeric code for array outputs.
-    #[must_use]
-    pub fn code(self) -> u8 {
-        match self {
-            Cause::NonFinite => 1,
-            Cause::OutOfRange => 2,
-            Cause::Stuck => 3,
-            Cause::NoPeak => 4,
-            Cause::FlowLost => 5,
-            Cause::FlowStuck => 6,
-            Cause::FlowNoisy => 7,
-            Cause::Suction => 8,
-            Cause::Recovered => 0,
-        }
-    }
-}
-
-/// A logged mode change.
+/// A logged mode change, at the simulation time `t` (s).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ModeChange {
     pub t: f64,
@@ -273,192 +192,26 @@ pub struct ModeChange {
     pub cause: Cause,
 }
 
-/// The supervisor's state.
-#[derive(Debug, Clone)]
-pub struct Supervisor {
-    pub s: SupervisorSettings,
-    pub mode: Mode,
-    pub fallback_speed: f64,
-    /// The suction response's lowered fallback speed (NaN = none); cleared on recovery.
-    suction_speed: f64,
-    last_value: f64,
-    same_count: u32,
-    valid_streak: u32,
-    flow_last: f64,
-    flow_same_s: f64,
-    spike_ref: f64,
-    spike_held: bool,
-    recover_needed: u32,
-    pub log: Vec<ModeChange>,
-    /// Commands changed by the absolute or slew limits.
-    pub limited: u64,
-    /// Pump-flow samples replaced by the spike rejection.
-    pub spikes_rejected: u64,
-}
-
-impl Supervisor {
-    pub fn new(s: SupervisorSettings) -> Result<Self> {
-        s.validate()?;
-        Ok(Supervisor {
-            s,
-            mode: Mode::Control,
-            fallback_speed: f64::NAN,
-            suction_speed: f64::NAN,
-            last_value: f64::NAN,
-            same_count: 0,
-            valid_streak: 0,
-            flow_last: f64::NAN,
-            flow_same_s: 0.0,
-            spike_ref: f64::NAN,
-            spike_held: false,
-            recover_needed: s.recover_beats,
-            log: Vec::with_capacity(16),
-            limited: 0,
-            spikes_rejected: 0,
+impl SupervisorSettings {
+    /// The runtime's settings in float type `T` (validated here first, with messages).
+    pub fn to_rt<T: lvadcore_rt::Real>(&self) -> Result<lvadcore_rt::SupervisorSettings<T>> {
+        self.validate()?;
+        let f = T::of;
+        Ok(lvadcore_rt::SupervisorSettings {
+            enabled: self.enabled,
+            slew_rpm_s: f(self.slew_rpm_s),
+            valid_lo: f(self.valid_lo),
+            valid_hi: f(self.valid_hi),
+            stuck_beats: self.stuck_beats,
+            max_missing_beats: f(self.max_missing_beats),
+            recover_beats: self.recover_beats,
+            flow_stuck_s: f(self.flow_stuck_s),
+            spike_lpm: f(self.spike_lpm),
+            max_flow_noise: f(self.max_flow_noise),
+            suction_slope: f(self.suction_slope),
+            suction_recover_beats: self.suction_recover_beats,
+            suction_drop_rpm: f(self.suction_drop_rpm),
         })
-    }
-
-    /// Check one new feedback value (once per beat); returns the failed check, if any.
-    pub fn check_value(&mut self, v: f64) -> Option<Cause> {
-        let cause = if !v.is_finite() {
-            Some(Cause::NonFinite)
-        } else if v < self.s.valid_lo || v > self.s.valid_hi {
-            Some(Cause::OutOfRange)
-        } else {
-            if (v - self.last_value).abs() <= 1e-9 {
-                self.same_count += 1;
-            } else {
-                self.same_count = 1;
-            }
-            if self.same_count >= self.s.stuck_beats {
-                Some(Cause::Stuck)
-            } else {
-                None
-            }
-        };
-        self.last_value = v;
-        cause
-    }
-
-    /// Check one pump-flow sample (every `dt` s); returns the failed check, if any.
-    pub fn check_flow(&mut self, q: f64, dt: f64) -> Option<Cause> {
-        if !q.is_finite() {
-            return Some(Cause::FlowLost);
-        }
-        if (q - self.flow_last).abs() <= 1e-9 {
-            self.flow_same_s += dt;
-        } else {
-            self.flow_same_s = 0.0;
-        }
-        self.flow_last = q;
-        // The run of equal samples spans flow_same_s seconds after its first sample.
-        if self.flow_same_s + 1e-9 >= self.s.flow_stuck_s {
-            Some(Cause::FlowStuck)
-        } else {
-            None
-        }
-    }
-
-    /// The pump-flow sample the estimator and peak detector get: `q` with an isolated spike
-    /// replaced by the last accepted sample (see `SupervisorSettings::spike_lpm`). Non-finite
-    /// samples pass unchanged (they are the lost-sample check's) and do not move the reference.
-    pub fn reject_spike(&mut self, q: f64) -> f64 {
-        if !(self.s.enabled && self.s.spike_lpm > 0.0 && q.is_finite()) {
-            return q;
-        }
-        if self.spike_ref.is_finite()
-            && !self.spike_held
-            && (q - self.spike_ref).abs() > self.s.spike_lpm
-        {
-            self.spike_held = true;
-            self.spikes_rejected += 1;
-            return self.spike_ref;
-        }
-        self.spike_held = false;
-        self.spike_ref = q;
-        q
-    }
-
-    /// A suction beat at `t` with `applied` rpm: fallback (`fail`), and the fallback speed lowered
-    /// by `suction_drop_rpm` below the lower of the one in force and `applied`.
-    pub fn suction(&mut self, t: f64, applied: f64) {
-        if !self.s.enabled {
-            return;
-        }
-        let in_force = if self.suction_speed.is_finite() {
-            self.suction_speed
-        } else {
-            self.fallback_speed
-        };
-        let from = in_force.min(applied); // f64::min ignores a NaN operand
-        if from.is_finite() {
-            self.suction_speed = (from - self.s.suction_drop_rpm).max(SPEED_MIN_RPM);
-        }
-        self.fail(t, Cause::Suction);
-    }
-
-    /// Enter fallback (if enabled and not already there).
-    pub fn fail(&mut self, t: f64, cause: Cause) {
-        self.valid_streak = 0;
-        let need = if cause == Cause::Suction {
-            self.s.suction_recover_beats
-        } else {
-            self.s.recover_beats
-        };
-        self.recover_needed = if self.mode == Mode::Control {
-            need
-        } else {
-            self.recover_needed.max(need)
-        };
-        if matches!(cause, Cause::FlowLost | Cause::FlowStuck | Cause::FlowNoisy) {
-            // The suction response reads the flow; with the flow found unreliable it is withdrawn
-            // and the fallback is the tuned speed.
-            self.suction_speed = f64::NAN;
-        }
-        if self.s.enabled && self.mode == Mode::Control {
-            self.mode = Mode::Fallback;
-            self.log.push(ModeChange {
-                t,
-                mode: Mode::Fallback,
-                cause,
-            });
-        }
-    }
-
-    /// A valid beat; returns true when this completes the recovery.
-    pub fn valid(&mut self, t: f64) -> bool {
-        self.valid_streak += 1;
-        if self.mode == Mode::Fallback && self.valid_streak >= self.recover_needed {
-            self.mode = Mode::Control;
-            self.suction_speed = f64::NAN;
-            self.log.push(ModeChange {
-                t,
-                mode: Mode::Control,
-                cause: Cause::Recovered,
-            });
-            return true;
-        }
-        false
-    }
-
-    /// The speed to apply for the next interval of `dt` s, given the law's command and the speed
-    /// applied over the last interval.
-    pub fn apply(&mut self, cmd: f64, applied: f64, dt: f64) -> f64 {
-        let want = match self.mode {
-            Mode::Control if cmd.is_finite() => cmd,
-            _ if self.suction_speed.is_finite() => self.suction_speed,
-            _ if self.fallback_speed.is_finite() => self.fallback_speed,
-            _ => applied,
-        };
-        let mut u = want.clamp(SPEED_MIN_RPM, SPEED_MAX_RPM);
-        if self.s.enabled && applied.is_finite() {
-            let step = self.s.slew_rpm_s * dt;
-            u = u.clamp(applied - step, applied + step);
-        }
-        if (u - cmd).abs() > 1e-9 {
-            self.limited += 1;
-        }
-        u
     }
 }
 
@@ -696,9 +449,13 @@ impl Impairer {
 mod tests {
     use super::*;
 
+    fn sup(s: SupervisorSettings) -> Supervisor<f64> {
+        Supervisor::new(s.to_rt().unwrap()).unwrap()
+    }
+
     #[test]
     fn slew_and_limits() {
-        let mut s = Supervisor::new(SupervisorSettings::default()).unwrap();
+        let mut s = sup(SupervisorSettings::default());
         let u = s.apply(5000.0, 2500.0, 0.005);
         assert!((u - 2500.5).abs() < 1e-12);
         let u = s.apply(1000.0, 1800.2, 0.005);
@@ -707,7 +464,7 @@ mod tests {
 
     #[test]
     fn checks_and_recovery() {
-        let mut s = Supervisor::new(SupervisorSettings::default()).unwrap();
+        let mut s = sup(SupervisorSettings::default());
         assert_eq!(s.check_value(f64::NAN), Some(Cause::NonFinite));
         assert_eq!(s.check_value(99.0), Some(Cause::OutOfRange));
         for k in 0..4 {
@@ -715,20 +472,20 @@ mod tests {
         }
         assert_eq!(s.check_value(10.0), Some(Cause::Stuck));
         s.fallback_speed = 2400.0;
-        s.fail(60.0, Cause::Stuck);
+        s.fail(Cause::Stuck);
         assert_eq!(s.mode, Mode::Fallback);
         assert!((s.apply(3000.0, 2400.0, 0.005) - 2400.0).abs() < 1e-12);
-        for k in 0..4 {
-            assert!(!s.valid(61.0 + f64::from(k)));
+        for _ in 0..4 {
+            assert!(!s.valid());
         }
-        assert!(s.valid(65.0));
+        assert!(s.valid());
         assert_eq!(s.mode, Mode::Control);
-        assert_eq!(s.log.len(), 2);
+        assert_eq!(s.changes, 2);
     }
 
     #[test]
     fn flow_checks() {
-        let mut s = Supervisor::new(SupervisorSettings::default()).unwrap();
+        let mut s = sup(SupervisorSettings::default());
         let dt = 0.005;
         for k in 0..200 {
             assert_eq!(s.check_flow((f64::from(k) * 0.1).sin(), dt), None);
@@ -771,7 +528,7 @@ mod tests {
     #[test]
     #[allow(clippy::float_cmp)] // accepted and held samples pass through bit for bit
     fn spike_rejection_holds_isolated_spikes_and_passes_steps() {
-        let mut s = Supervisor::new(SupervisorSettings::default()).unwrap();
+        let mut s = sup(SupervisorSettings::default());
         let lim = s.s.spike_lpm;
         assert_eq!(s.reject_spike(5.0), 5.0);
         assert_eq!(s.reject_spike(5.0 + 0.9 * lim), 5.0 + 0.9 * lim); // a fast real change
@@ -786,11 +543,10 @@ mod tests {
         assert!(s.reject_spike(f64::NAN).is_nan());
         assert_eq!(s.reject_spike(base + 20.0), base + 10.1);
         assert_eq!(s.spikes_rejected, 3);
-        let mut off = Supervisor::new(SupervisorSettings {
+        let mut off = sup(SupervisorSettings {
             spike_lpm: 0.0,
             ..SupervisorSettings::default()
-        })
-        .unwrap();
+        });
         assert_eq!(off.reject_spike(1.0), 1.0);
         assert_eq!(off.reject_spike(100.0), 100.0);
         for (bad, field) in [
@@ -809,36 +565,36 @@ mod tests {
                 "max_flow_noise",
             ),
         ] {
-            let e = Supervisor::new(bad).unwrap_err();
+            let e = bad.to_rt::<f64>().unwrap_err();
             assert!(e.to_string().contains(field), "{e}");
         }
     }
 
     #[test]
     fn suction_response_lowers_the_fallback_speed_and_recovers_late() {
-        let mut s = Supervisor::new(SupervisorSettings::default()).unwrap();
+        let mut s = sup(SupervisorSettings::default());
         s.fallback_speed = 2600.0;
-        s.suction(60.0, 2800.0); // applied above the tuned speed: drop from the tuned speed
+        s.suction(2800.0); // applied above the tuned speed: drop from the tuned speed
         assert_eq!(s.mode, Mode::Fallback);
-        assert_eq!(s.log[0].cause, Cause::Suction);
+        assert_eq!(s.last_change.unwrap().cause, Cause::Suction);
         assert!((s.apply(f64::NAN, 2600.0, 1.0) - 2500.0).abs() < 1e-9); // slew 100 rpm/s
-        s.suction(61.0, 2450.0); // a further suction beat: 200 rpm below the 2400 in force
+        s.suction(2450.0); // a further suction beat: 200 rpm below the 2400 in force
         let mut applied = 2450.0;
         for _ in 0..10 {
             applied = s.apply(f64::NAN, applied, 1.0);
         }
         assert!((applied - 2200.0).abs() < 1e-9);
         // Recovery needs suction_recover_beats valid beats, not recover_beats.
-        for k in 0..s.s.suction_recover_beats - 1 {
-            assert!(!s.valid(62.0 + f64::from(k)));
+        for _ in 0..s.s.suction_recover_beats - 1 {
+            assert!(!s.valid());
         }
-        assert!(s.valid(100.0));
+        assert!(s.valid());
         assert_eq!(s.mode, Mode::Control);
         assert!((s.apply(3000.0, 2200.0, 1.0) - 2300.0).abs() < 1e-9);
         // Never below the absolute minimum; withdrawn when the flow turns unreliable.
-        s.suction(101.0, 1850.0);
+        s.suction(1850.0);
         assert!((s.apply(f64::NAN, 1850.0, 10.0) - 1800.0).abs() < 1e-9);
-        s.fail(102.0, Cause::FlowNoisy);
+        s.fail(Cause::FlowNoisy);
         assert!((s.apply(f64::NAN, 1800.0, 100.0) - 2600.0).abs() < 1e-9);
     }
 

@@ -19,6 +19,7 @@ fn spec(imp: Impairments) -> ControllerSpec {
         impairments: imp,
         target: lvadcore::closed_loop::TargetSource::Feedback,
         u_scale: DEFAULT_U_SCALE,
+        precision: lvadcore::closed_loop::Precision::F64,
     }
 }
 

@@ -2,7 +2,7 @@
 //! model-reference sections 6.2-6.3 (each expected value is written as the arithmetic of the
 //! derivation), including a reset and output limits.
 
-use lvadcore::mfac::{CfdlMfac, CfdlSettings, FfdlMfac, FfdlSettings, Pi};
+use lvadcore::mfac::{CfdlMfac, CfdlSettings, FfdlMfac, FfdlSettings};
 
 fn close(a: f64, b: f64) {
     assert!((a - b).abs() < 1e-12, "{a} != {b}");
@@ -28,7 +28,7 @@ fn ffdl_hand_computed_steps() {
     // k = 1: y = 1, y* = 2. dH(0) = 0 -> reset to phi(1) (the expected first-step reset).
     // bracket = rho2 (2 - 1) - rho1 phi1 dy = 0.5 - 0.5 = 0 -> u = 0.
     close(c.step(1.0, 2.0), 0.0);
-    assert_eq!(c.resets, 1);
+    assert_eq!(c.resets(), 1);
     // k = 2: y = 1.5. dy = 0.5, dH(1) = [1, 0], pred = 1, gain = 0.5 (0.5 - 1) / (1 + 1) = -0.125,
     // phi = [0.875, 1]. bracket = 0.5 * 0.5 - 0.5 * 0.875 * 0.5 = 0.03125; u = 0.03125 / 2.
     let u2 = c.step(1.5, 2.0);
@@ -45,7 +45,7 @@ fn ffdl_hand_computed_steps() {
     close(c.step(1.2, 2.0), u3);
     close(c.phi()[0], p0);
     close(c.phi()[1], p1);
-    assert_eq!(c.resets, 1);
+    assert_eq!(c.resets(), 1);
 }
 
 #[test]
@@ -56,7 +56,7 @@ fn ffdl_sign_flip_resets() {
     // k = 2: y = -10 (the output fell after u rose). dH(1) = [0, 0.25], pred = 0.25,
     // gain = 0.5 (-10 - 0.25) / 1.0625, phi_2 = 1 + 0.25 gain = -0.206 < 0: sign flip -> phi(1).
     c.step(-10.0, 1.0);
-    assert_eq!(c.resets, 2);
+    assert_eq!(c.resets(), 2);
     assert_eq!(c.phi(), &[1.0, 1.0]);
 }
 
@@ -145,7 +145,7 @@ fn cfdl_hand_computed_steps() {
     let mut c = CfdlMfac::new(s).unwrap();
     // k = 1: du(0) = 0 -> reset; u = 0 + 0.5 * 1 * (2 - 1) / (1 + 1) = 0.25.
     close(c.step(1.0, 2.0), 0.25);
-    assert_eq!(c.resets, 1);
+    assert_eq!(c.resets(), 1);
     // k = 2: y = 1.4, dy = 0.4, phi = 1 + 0.5 * 0.25 * (0.4 - 0.25) / (1 + 0.0625).
     let phi = 1.0 + 0.5 * 0.25 * (0.4 - 0.25) / 1.0625;
     let u2 = 0.25 + 0.5 * phi * (2.0 - 1.4) / (1.0 + phi * phi);
@@ -155,7 +155,7 @@ fn cfdl_hand_computed_steps() {
 
 #[test]
 fn pi_anti_windup() {
-    let mut p = Pi::new(2.0, 1.0, 0.1, 0.0, Some((-1.0, 1.0))).unwrap();
+    let mut p = lvadcore::mfac::pi(2.0, 1.0, 0.1, 0.0, Some((-1.0, 1.0))).unwrap();
     close(p.step(0.0, 0.1), 2.0 * 0.1 + 0.1 * 0.1);
     for _ in 0..100 {
         assert!(p.step(0.0, 10.0) <= 1.0);

@@ -187,6 +187,7 @@ proptest! {
             impairments: Impairments::default(),
             target: TargetSource::Feedback,
             u_scale,
+            precision: lvadcore::closed_loop::Precision::F64,
         };
         let cfg = SimConfig::default();
         let mut c = spec.build(cfg.fs).unwrap();

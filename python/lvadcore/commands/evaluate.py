@@ -57,6 +57,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--u-scale", type=float, default=None, metavar="X", help="rpm per unit of the law's output (10)"
     )
+    g.add_argument(
+        "--precision",
+        choices=("f64", "f32"),
+        default=None,
+        help="the loop's float type (f64): f32 runs the embedded runtime's code exactly (docs/embedded.md)",
+    )
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--json", action="store_true", help="print results.json instead of the tables")
@@ -103,8 +109,9 @@ def run(args: argparse.Namespace) -> int:
 
 def controller(args: argparse.Namespace, base: ControllerConfig | None) -> ControllerConfig:
     """The measured/estimated runs' controller: `base` (a study file's [controller]) or the paper's
-    FFDL-MFAC, with --update and --u-scale where given."""
+    FFDL-MFAC, with --update, --u-scale and --precision where given."""
     from lvadcore.control import ControllerConfig
 
-    changes = {k: v for k, v in (("update", args.update), ("u_scale", args.u_scale)) if v is not None}
+    given = (("update", args.update), ("u_scale", args.u_scale), ("precision", args.precision))
+    changes = {k: v for k, v in given if v is not None}
     return (base or ControllerConfig()).with_(**changes)

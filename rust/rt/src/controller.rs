@@ -110,6 +110,15 @@ pub trait Hooks<T: Real> {
     fn estimate(&mut self, _peak: u64, v: T) -> T {
         v
     }
+
+    /// [`Law::External`]'s command (rpm) from the held preload, the target (mmHg) and the speed
+    /// in force (rpm); a non-finite command holds the speed.
+    fn law_step(&mut self, _preload: T, _target: T, speed: T) -> T {
+        speed
+    }
+
+    /// [`Law::External`] takes over, or recovers, at `speed` rpm with `preload` mmHg.
+    fn law_reset(&mut self, _speed: T, _preload: T) {}
 }
 
 impl<T: Real> Hooks<T> for () {}
@@ -170,6 +179,9 @@ pub struct Loop<T: Real, E: Estimator<T>> {
     fresh: bool,
     target: T,
     speed: T,
+    /// The law's last command (rpm), held between its updates while the slew limit moves the
+    /// applied speed toward it; NaN before the first update and after a fallback.
+    command: T,
     started: bool,
     pub supervisor: Supervisor<T>,
     recent: [T; 5],
@@ -208,6 +220,7 @@ impl<T: Real, E: Estimator<T>> Loop<T, E> {
             fresh: false,
             target: T::NAN,
             speed: T::NAN,
+            command: T::NAN,
             started: false,
             supervisor: Supervisor::new(supervisor)?,
             recent: [T::NAN; 5],
@@ -266,7 +279,16 @@ impl<T: Real, E: Estimator<T>> Loop<T, E> {
     }
 
     /// A new feedback value (one per beat), at the latest sample.
-    fn feedback_value(&mut self, v: T) {
+    /// Restart the law from (u0, y0), or an external one from (speed, preload).
+    fn reset_law<H: Hooks<T>>(&mut self, u0: T, y0: T, hooks: &mut H) {
+        if matches!(self.law, Law::External) {
+            hooks.law_reset(u0 * self.s.u_scale, -y0);
+        } else {
+            self.law.reset(u0, y0);
+        }
+    }
+
+    fn feedback_value<H: Hooks<T>>(&mut self, v: T, hooks: &mut H) {
         let now = self.now();
         if let Some(last) = self.last_value {
             let iv = T::of_u64(now.saturating_sub(last)) / self.s.fs;
@@ -285,7 +307,7 @@ impl<T: Real, E: Estimator<T>> Loop<T, E> {
             }
             if self.supervisor.valid() {
                 // Recovery: the law restarts from the applied speed and this value.
-                self.law.reset(self.speed / self.s.u_scale, -v);
+                self.reset_law(self.speed / self.s.u_scale, -v, hooks);
             }
         }
         if v.is_finite() {
@@ -362,7 +384,7 @@ impl<T: Real, E: Estimator<T>> Loop<T, E> {
         let peak = self.detector.push(q);
         self.n += 1;
         if let (Some(v), Feedback::Measured) = (onset, self.s.feedback) {
-            self.feedback_value(v);
+            self.feedback_value(v, hooks);
         }
         if let Some(job) = self.job {
             if peak.is_some() {
@@ -446,7 +468,7 @@ impl<T: Real, E: Estimator<T>> Loop<T, E> {
                 self.last_value = Some(self.now());
                 self.supervisor.fail(Cause::FlowNoisy);
             } else {
-                self.feedback_value(v);
+                self.feedback_value(v, hooks);
             }
         }
         if job.suction {
@@ -456,7 +478,7 @@ impl<T: Real, E: Estimator<T>> Loop<T, E> {
 
     /// The controller takes over with `speed` (rpm) in force, the target preload (mmHg) and an
     /// optional target band (mmHg) for a target of its own.
-    pub fn start(&mut self, speed: T, target: T, band: Option<(T, T)>) {
+    pub fn start<H: Hooks<T>>(&mut self, speed: T, target: T, band: Option<(T, T)>, hooks: &mut H) {
         let own = self.recent.iter().fold(-T::ZERO, |a, &b| a + b) / T::of(5.0);
         self.target = match self.s.target_source {
             TargetSource::Feedback if self.n_recent >= 5 && own.is_finite() => {
@@ -465,18 +487,19 @@ impl<T: Real, E: Estimator<T>> Loop<T, E> {
             _ => target,
         };
         self.speed = speed;
+        self.command = T::NAN;
         self.started = true;
         if !self.held.is_finite() {
             self.held = target;
         }
-        self.law.reset(speed / self.s.u_scale, -self.held);
+        self.reset_law(speed / self.s.u_scale, -self.held, hooks);
         self.supervisor.fallback_speed = speed;
         self.fresh = false;
     }
 
     /// The speed command (rpm) for the next sample interval; `applied` is the speed applied over
     /// the last one.
-    pub fn update(&mut self, applied: T) -> T {
+    pub fn update<H: Hooks<T>>(&mut self, applied: T, hooks: &mut H) -> T {
         let since = self
             .last_value
             .map(|v| T::of_u64(self.now().saturating_sub(v)) / self.s.fs);
@@ -488,14 +511,28 @@ impl<T: Real, E: Estimator<T>> Loop<T, E> {
             UpdateRate::PerSample => true,
             UpdateRate::PerBeat => self.fresh,
         };
-        let mut cmd = self.speed;
+        let mut cmd = if self.command.is_finite() {
+            self.command
+        } else {
+            self.speed
+        };
         if self.supervisor.mode == Mode::Fallback {
             cmd = T::NAN;
+            self.command = T::NAN;
         } else if run && self.held.is_finite() {
-            let u = self
-                .law
-                .step(-self.held, -self.target, self.speed / self.s.u_scale);
+            let hold = self.speed / self.s.u_scale;
+            let u = if matches!(self.law, Law::External) {
+                let u = hooks.law_step(self.held, self.target, hold);
+                if u.is_finite() {
+                    u
+                } else {
+                    hold
+                }
+            } else {
+                self.law.step(-self.held, -self.target, hold)
+            };
             cmd = self.s.u_scale * u;
+            self.command = cmd;
         }
         self.fresh = false;
         let u = self.supervisor.apply(cmd, applied, T::ONE / self.s.fs);

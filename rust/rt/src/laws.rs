@@ -411,6 +411,9 @@ pub enum Law<T: Real> {
     Pi(Pi<T>),
     /// Keeps the speed in force (the paper's constant-speed contrast).
     Constant,
+    /// A law outside the runtime (the simulator's user-written controllers), in rpm and mmHg: the
+    /// loop calls [`crate::Hooks::law_step`] and [`crate::Hooks::law_reset`] instead.
+    External,
 }
 
 impl<T: Real> Law<T> {
@@ -419,7 +422,7 @@ impl<T: Real> Law<T> {
             Law::Ffdl(c) => c.reset(u0, y0),
             Law::Cfdl(c) => c.reset(u0, y0),
             Law::Pi(c) => c.reset(u0),
-            Law::Constant => {}
+            Law::Constant | Law::External => {}
         }
     }
 
@@ -429,7 +432,7 @@ impl<T: Real> Law<T> {
             Law::Ffdl(c) => c.step(y, y_ref),
             Law::Cfdl(c) => c.step(y, y_ref),
             Law::Pi(c) => c.step(y, y_ref),
-            Law::Constant => hold,
+            Law::Constant | Law::External => hold,
         }
     }
 
@@ -437,7 +440,7 @@ impl<T: Real> Law<T> {
         match self {
             Law::Ffdl(c) => c.override_last_output(u),
             Law::Cfdl(c) => c.override_last_output(u),
-            Law::Pi(_) | Law::Constant => {}
+            Law::Pi(_) | Law::Constant | Law::External => {}
         }
     }
 
@@ -448,6 +451,7 @@ impl<T: Real> Law<T> {
             Law::Cfdl(_) => "cfdl-mfac",
             Law::Pi(_) => "pi",
             Law::Constant => "constant",
+            Law::External => "custom",
         }
     }
 }

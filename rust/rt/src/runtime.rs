@@ -354,10 +354,10 @@ impl<W: AsRef<[f32]>> Runtime<W> {
         self.lp.observe(flow_lpm, None, &mut ());
         let speed_rpm = if self.lp.started() {
             let applied = self.lp.speed();
-            self.lp.update(applied)
+            self.lp.update(applied, &mut ())
         } else if let Some(s) = self.pending.take() {
-            self.lp.start(s.speed, s.target, s.band);
-            self.lp.update(s.speed)
+            self.lp.start(s.speed, s.target, s.band, &mut ());
+            self.lp.update(s.speed, &mut ())
         } else {
             f32::NAN
         };

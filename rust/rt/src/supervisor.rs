@@ -23,11 +23,16 @@ pub const DEFAULT_SPIKE_LPM: f64 = 4.0;
 /// Default `max_flow_noise` [ASSUMED; docs/reliability.md]: 4x the largest robust noise SD of clean
 /// simulated flow over a CNN window (0.007 L/min).
 pub const DEFAULT_MAX_FLOW_NOISE: f64 = 0.03;
-/// Default `suction_slope` [ASSUMED; docs/reliability.md]: 1 L/min per 5 ms sample.
+/// Default `suction_slope` [ASSUMED; docs/reliability.md]: 1 L/min per 5 ms sample. On clean
+/// simulated closed-loop runs it flags 91 % of the beats with preload < 0 mmHg and 0.06 % of those
+/// with preload >= 2 mmHg (the abrupt flow drop when the suction resistance engages; only drops are
+/// tested, so a positive step of the signal is not read as suction;
+/// `scripts/supervisor_thresholds.py`).
 pub const DEFAULT_SUCTION_SLOPE: f64 = 200.0;
 /// Default `suction_drop_rpm` [ASSUMED; docs/model.md]: two slew-limited seconds of speed change.
 pub const DEFAULT_SUCTION_DROP_RPM: f64 = 200.0;
-/// Default `suction_recover_beats` [ASSUMED; docs/model.md]: about 25 s at 72 /min.
+/// Default `suction_recover_beats` [ASSUMED; docs/model.md]: about 25 s at 72 /min, so that a loop
+/// that drove into suction does not at once drive back into it.
 pub const DEFAULT_SUCTION_RECOVER_BEATS: u32 = 30;
 
 /// Most mode changes one sample can queue (a recovery, then a fallback, with room to spare).
