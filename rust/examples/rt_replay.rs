@@ -1,5 +1,5 @@
-//! The Rust side of the C example's check (tests/test_embedded.py): `trace FILE` records the pump
-//! flow of a simulated run as a replay trace; `replay FILE` runs lvadcore-rt's firmware loop
+//! The Rust side of the C example's check (tests/test_embedded.py): `trace FILE [SECONDS]` records
+//! the pump flow of a simulated run (90 s) as a replay trace; `replay FILE` runs lvadcore-rt's firmware loop
 //! (`Runtime`, f32, the shipped model encoded by `lvadcore::firmware`) over a trace and prints
 //! what `rust/rt/c/replay.c` prints, line for line.
 //!
@@ -23,10 +23,10 @@ const MODEL: &str = concat!(
     "/../python/lvadcore/data/default_cnn.safetensors"
 );
 
-fn trace(out: &Path) -> Result<(), String> {
+fn trace(out: &Path, seconds: f64) -> Result<(), String> {
     let p = Preset::Default.params();
     let cfg = SimConfig {
-        duration: 90.0,
+        duration: seconds,
         ..SimConfig::default()
     };
     let mut speed = SpeedProgram::new(vec![(0.0, 2600.0), (50.0, 3000.0), (70.0, 2400.0)])
@@ -127,9 +127,14 @@ fn c_g9(v: f32) -> String {
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let r = match (args.get(1).map(String::as_str), args.get(2)) {
-        (Some("trace"), Some(f)) => trace(Path::new(f)),
+        (Some("trace"), Some(f)) => {
+            let seconds = args.get(3).map_or(Ok(90.0), |s| s.parse::<f64>());
+            seconds
+                .map_err(|e| e.to_string())
+                .and_then(|s| trace(Path::new(f), s))
+        }
         (Some("replay"), Some(f)) => replay(Path::new(f)),
-        _ => Err("usage: rt_replay trace FILE | replay FILE".into()),
+        _ => Err("usage: rt_replay trace FILE [SECONDS] | replay FILE".into()),
     };
     if let Err(e) = r {
         eprintln!("rt_replay: {e}");
