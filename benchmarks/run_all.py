@@ -2,7 +2,8 @@
 
 Rows: the 120 s closed loop with the CNN in the loop (ms, real-time factor), the cost per
 integration step, cohort throughput on 1 and 2 threads, Rust CNN inference per window, torch
-training per Adam iteration and per epoch, and the projected time of `lvadcore reproduce --full`
+training per Adam iteration and per epoch, the embedded runtime's instructions per sample and RAM
+(benchmarks/embedded.py), and the projected time of `lvadcore reproduce --full`
 from those per-stage costs and the full sizes of `lvadcore.reproduce_config.FULL`. Then the peers
 table of benchmarks/peers.py (svZeroDSolver and solve_ivp at equal accuracy).
 
@@ -50,6 +51,7 @@ def scripts(quick: bool) -> dict[str, list[str]]:
             "cnn": ["--repeats", "5", "--windows", "500"],
             "cohort": ["--runs", "12", "--repeats", "5"],
             "train": ["--iterations", "5", *_train_args()],
+            "embedded": ["--singles", "50"],
             "peers": ["--quick"],
         }
     return {
@@ -216,6 +218,30 @@ def rows(res: dict[str, Any]) -> list[list[str]]:
                 load("train"),
             ]
         )
+    if ok("embedded"):
+        em = res["embedded"]
+        # Instruction counts are repeatable: one run, so median = min = max.
+        for what, v, unit, note in (
+            (
+                "embedded runtime, instructions per 5 ms sample without a beat (callgrind)",
+                em["plain_mean_instr"],
+                "instr",
+                f"max {em['plain_max_instr']}; Cortex-M7 @ 480 MHz: {em['m7_plain_us']:.1f} us",
+            ),
+            (
+                f"embedded runtime, instructions of the sample with the CNN ({em['members']} networks)",
+                em["cnn_max_instr"],
+                "instr",
+                f"M7 @ 480 MHz: {em['m7_cnn_ms']:.1f} ms = {em['cnn_sample_periods']:.1f} sample periods",
+            ),
+            (
+                "embedded runtime, RAM: state + deepest step stack",
+                em["state_bytes"] + em["stack_bytes"],
+                "B",
+                f"state {em['state_bytes']} (x86_64), stack {em['stack_bytes']}; flash {em['flash_bytes']} B",
+            ),
+        ):
+            out.append([what, _fmt(v), _fmt(v), _fmt(v), unit, note, load("embedded")])
     proj = projection(cl, co, tr)
     if proj:
         out.append(
