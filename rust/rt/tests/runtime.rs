@@ -7,21 +7,31 @@
 mod common;
 
 use std::alloc::{GlobalAlloc, Layout as AllocLayout, System};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::cell::Cell;
 
 use common::{build, flow, small_layers};
 use lvadcore_rt::ffi::*;
 use lvadcore_rt::runtime::{Config, Runtime};
 use lvadcore_rt::{Error, Mode};
 
-/// Counts every allocation of this test binary.
+/// Counts the allocations of each thread (the tests of this binary run in parallel threads, so a
+/// global count would see the other tests' allocations).
 struct Counting;
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
+
+thread_local! {
+    static ALLOCS: Cell<u64> = const { Cell::new(0) };
+}
+
+/// This thread's allocations so far.
+fn allocs() -> u64 {
+    ALLOCS.with(Cell::get)
+}
 
 // SAFETY: forwards to the system allocator.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, l: AllocLayout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        // (try_with: during a thread's teardown its counter may be gone)
+        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
         // SAFETY: the caller's layout, passed on.
         unsafe { System.alloc(l) }
     }
@@ -71,7 +81,7 @@ fn steps_never_allocate_and_limits_hold() {
         };
         let mut rt = Box::new(Runtime::new(&cfg, &blob).unwrap());
         let mut speeds = Vec::with_capacity(q.len());
-        let before = ALLOCS.load(Ordering::SeqCst);
+        let before = allocs();
         for (i, &v) in q.iter().enumerate() {
             if i == 4000 {
                 rt.start(2600.0, 8.0, None).unwrap();
@@ -80,7 +90,7 @@ fn steps_never_allocate_and_limits_hold() {
             // (the Vec has capacity for every sample: pushing does not allocate)
             speeds.push(s.speed_rpm);
         }
-        assert_eq!(ALLOCS.load(Ordering::SeqCst), before, "a step allocated");
+        assert_eq!(allocs(), before, "a step allocated");
         assert!(rt.lp.estimates > 60, "{} estimates", rt.lp.estimates);
         assert!(speeds[..4000].iter().all(|s| s.is_nan()));
         for w in speeds[4000..].windows(2) {
