@@ -97,6 +97,8 @@ def test_campaign_runs_the_clinical_tuning_by_default(campaign: tuple[Path, dict
     assert proto["tuning"] == "clinical" and list(proto["preload_band"]) == [3.0, 15.0]
     screening = doc["config"]["screening"]
     assert screening["tuning"] == "clinical" and screening["accepted"] == len(screening["accepted_draws"])
+    # The scenarios' readings are recorded with their names.
+    assert set(doc["config"]["interpretation"]) >= {"tau", "postural", "exercise_hr"}
 
 
 def test_no_speed_limit_or_slew_violations(campaign: tuple[Path, dict[str, Any], int]) -> None:

@@ -198,3 +198,12 @@ def test_the_evaluation_records_the_draw(tmp_path: Path) -> None:
     assert list(ev.patients["draw"]) == [0, 1, 9]
     report = (tmp_path / "report.md").read_text(encoding="utf-8")
     assert "3 of 10 draws admitted" in report and "only above the band 5" in report
+
+
+def test_table4_is_the_same_on_one_and_two_threads() -> None:
+    # The pooled pairs are summed in patient / scenario order, not in the order runs finish.
+    a, b = (
+        evaluate(n_patients=3, seed=1001, scenarios="postural,exercise", threads=t, progress=False).table4
+        for t in (1, 2)
+    )
+    assert a.equals(b)

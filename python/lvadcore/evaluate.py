@@ -556,7 +556,9 @@ def summarise(
     sc_rank = {s: i for i, s in enumerate(scenarios)}
     keys = sorted(traces, key=lambda k: (k[0], sc_rank.get(k[1], len(sc_rank)), VARIANTS.index(k[2])))
     runs = pd.DataFrame([traces[k].row for k in keys])
-    ok = {k: t for k, t in traces.items() if t.row["status"] == "ok"}
+    # In patient, scenario, variant order, not the order the runs finished in: the pooled pairs of
+    # Table IV are then summed in the same order on every run and thread count.
+    ok = {k: traces[k] for k in keys if traces[k].row["status"] == "ok"}
 
     t4: dict[str, dict[str, float]] = {}
     pooled: list[NDArray[np.float64]] = []

@@ -622,7 +622,7 @@ def run_campaign(
     from lvadcore.control import ControllerConfig
     from lvadcore.evaluate import _bar, _check_unseen, paper_protocol
     from lvadcore.export import DEFAULT_MODEL
-    from lvadcore.scenarios import select
+    from lvadcore.scenarios import Interpretation, select
     from lvadcore.screening import screen
 
     t0 = time.perf_counter()
@@ -713,6 +713,7 @@ def run_campaign(
         "unseen_check": unseen,
         "screening": screening.to_dict(),
         "scenarios": [s.name for s in scs],
+        "interpretation": (interpretation or Interpretation()).to_dict(),
         "faults": [f.to_dict() for f in fault_list],
         "onset_s": t_on,
         "protocol": proto.to_dict(),
