@@ -423,6 +423,19 @@ impl ControllerSpec {
         }
     }
 
+    /// The runtime's loop with this spec's law, settings and `supervisor`, over estimator `est`.
+    fn new_loop<T: Real, E: Estimator<T>>(
+        &self,
+        fs: f64,
+        est: E,
+        feedback: lvadcore_rt::Feedback,
+        supervisor: &SupervisorSettings,
+    ) -> Result<Box<Loop<T, E>>> {
+        let settings = settings(fs, self.scale(), feedback, self.rate, self.target);
+        let l = Loop::new(self.law(fs)?, est, settings, supervisor.to_rt()?).map_err(rt_error)?;
+        Ok(Box::new(l))
+    }
+
     /// A fresh controller.
     pub fn build(&self, fs: f64) -> Result<PreloadController> {
         if !(fs.is_finite() && fs > 0.0) {
@@ -454,47 +467,27 @@ impl ControllerSpec {
                 (lvadcore_rt::Feedback::Estimated, Some(m))
             }
         };
-        let (u, r, t) = (self.scale(), self.rate, self.target);
         let inner = match (self.precision, estimated) {
-            (Precision::F64, None) => Inner::Measured64(Box::new(
-                Loop::new(
-                    self.law(fs)?,
-                    lvadcore_rt::controller::NoEstimator,
-                    settings(fs, u, feedback, r, t),
-                    supervisor.to_rt()?,
-                )
-                .map_err(rt_error)?,
-            )),
-            (Precision::F64, Some(m)) => Inner::Cnn64(Box::new(
-                Loop::new(
-                    self.law(fs)?,
-                    HostCnn::new(m.clone()),
-                    settings(fs, u, feedback, r, t),
-                    supervisor.to_rt()?,
-                )
-                .map_err(rt_error)?,
-            )),
-            (Precision::F32, None) => Inner::Measured32(Box::new(
-                Loop::new(
-                    self.law(fs)?,
-                    lvadcore_rt::controller::NoEstimator,
-                    settings(fs, u, feedback, r, t),
-                    supervisor.to_rt()?,
-                )
-                .map_err(rt_error)?,
-            )),
+            (Precision::F64, None) => Inner::Measured64(self.new_loop(
+                fs,
+                lvadcore_rt::controller::NoEstimator,
+                feedback,
+                &supervisor,
+            )?),
+            (Precision::F64, Some(m)) => {
+                Inner::Cnn64(self.new_loop(fs, HostCnn::new(m.clone()), feedback, &supervisor)?)
+            }
+            (Precision::F32, None) => Inner::Measured32(self.new_loop(
+                fs,
+                lvadcore_rt::controller::NoEstimator,
+                feedback,
+                &supervisor,
+            )?),
             (Precision::F32, Some(m)) => {
                 let fw = FirmwareModel::from_cnn(m);
                 let layout = fw.layout()?;
-                Inner::Cnn32(Box::new(
-                    Loop::new(
-                        self.law(fs)?,
-                        CnnEstimator::new(layout, fw.weights),
-                        settings(fs, u, feedback, r, t),
-                        supervisor.to_rt()?,
-                    )
-                    .map_err(rt_error)?,
-                ))
+                let cnn = CnnEstimator::new(layout, fw.weights);
+                Inner::Cnn32(self.new_loop(fs, cnn, feedback, &supervisor)?)
             }
         };
         let name = with_loop!(&inner, l => l.law.name());
