@@ -92,6 +92,14 @@ def largest_frame() -> dict[str, Any] | None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--singles", type=int, default=200, help="samples without a beat counted one by one")
+    ap.add_argument(
+        "--cnn-columns",
+        type=int,
+        default=0,
+        metavar="N",
+        help="the runtime's cnn_columns_per_sample (0: each estimate in one sample; N >= 12 spreads "
+        "it over the next samples, and every sample of the first --singles is then counted alone)",
+    )
     ap.add_argument("--json", metavar="FILE", help="write the figures as JSON ('-': stdout, no table)")
     args = ap.parse_args()
     for tool in ("cargo", "gcc", "valgrind"):
@@ -125,6 +133,7 @@ def main() -> None:
             ]
         )
         cost = [str(exe), str(trace), str(start), str(n - start), str(args.singles), str(d / "flags")]
+        cost.append(str(args.cnn_columns))
         native = _run(cost).split()
         stack = int(native[native.index("stack_bytes") + 1])
         state = int(native[native.index("state_bytes") + 1])
@@ -150,6 +159,9 @@ def main() -> None:
     steps = len(one) + sum(a for a, _ in acc)
     mean_plain = (sum(one) + sum(c for _, c in acc)) / steps
     doc = {
+        "cnn_columns_per_sample": args.cnn_columns,
+        "max_instr_any_sample": max([*one, *cnn]),
+        "m7_max_any_sample_ms": max([*one, *cnn]) / M7_HZ * 1e3,
         "state_bytes": state,
         "stack_bytes": stack,
         "largest_frame": largest_frame(),
@@ -183,6 +195,10 @@ def main() -> None:
     print(
         f"instructions of a sample with the CNN: max {max(cnn)} ({len(cnn)} beats) -> "
         f"{doc['m7_cnn_ms']:.1f} ms = {doc['cnn_sample_periods']:.1f} sample periods"
+    )
+    print(
+        f"cnn_columns_per_sample {args.cnn_columns}: the costliest sample counted alone "
+        f"{doc['max_instr_any_sample']} instructions -> {doc['m7_max_any_sample_ms']:.2f} ms on the M7"
     )
 
 

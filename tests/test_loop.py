@@ -154,3 +154,29 @@ def test_to_xarray_and_plot(tmp_path: Path) -> None:
     assert ds["p_lv"].attrs["units"] == "mmHg" and ds.attrs["controller"] == "ffdl-mfac"
     fig = r.plot(tmp_path / "run.png")
     assert (tmp_path / "run.png").stat().st_size > 10_000 and len(fig.axes) == 3
+
+
+def test_a_spread_cnn_estimate_is_the_same_number_later() -> None:
+    # The firmware's CNN work spread over the samples after each peak (cnn_columns 100: 12 samples,
+    # 60 ms): before the controller starts the runs are the same, so are the estimates; after it,
+    # each estimate is applied 60 ms later and the speed differs a little.
+    whole, spread = (
+        lv.run(
+            lv.Patient(),
+            "postural",
+            controller=lv.ControllerConfig(precision="f32", cnn_columns=c),
+            protocol=SHORT,
+        )
+        for c in (0, 100)
+    )
+    a, b = whole.estimates, spread.estimates
+    assert len(a) == len(b) > 10
+    before = a["t_peak"] < SHORT.t_control
+    np.testing.assert_array_equal(a[before].to_numpy(), b[before].to_numpy())
+    assert np.max(np.abs(a["estimate"] - b["estimate"])) < 0.5
+    on = int(SHORT.t_control * whole.fs)
+    assert not np.array_equal(whole.speed[on:], spread.speed[on:])
+    assert np.max(np.abs(whole.speed[on:] - spread.speed[on:])) < 20.0
+    for bad in ({"cnn_columns": 5, "precision": "f32"}, {"cnn_columns": 100}, {"cnn_columns": True}):
+        with pytest.raises(InvalidValueError, match="cnn_columns"):
+            lv.ControllerConfig(**bad)

@@ -151,6 +151,10 @@ class ControllerConfig:
               `reset(speed, preload)`), or a function of those four arguments
     precision "f64" (default) or "f32": the loop in single precision with the embedded runtime's
               streaming CNN, bit for bit what the firmware library computes (docs/embedded.md)
+    cnn_columns with precision "f32" and the CNN: the firmware CNN's work per sample in columns
+              (0, default: each estimate whole in the sample that confirms its peak; N >= 12
+              spreads it over the next samples, so it arrives that much later, as on a target
+              whose CPU cannot run it in one sample period)
     """
 
     law: Law = "ffdl"
@@ -162,10 +166,21 @@ class ControllerConfig:
     u_scale: float = _core.DEFAULT_U_SCALE
     factory: Callable[[], Any] | None = field(default=None, compare=False)
     precision: Precision = "f64"
+    cnn_columns: int = 0
 
     def __post_init__(self) -> None:
         _choice("control law", self.law, LAWS)
         _choice("precision", self.precision, PRECISIONS)
+        if isinstance(self.cnn_columns, bool) or not isinstance(self.cnn_columns, int) or not (
+            self.cnn_columns == 0 or (self.cnn_columns >= 12 and self.precision == "f32")
+        ):
+            raise InvalidValueError(
+                f"invalid value for 'cnn_columns': {self.cnn_columns!r} (allowed: 0, or an integer >= 12 "
+                "with precision 'f32')",
+                "cnn_columns",
+                repr(self.cnn_columns),
+                "0, or >= 12 with precision f32",
+            )
         _choice("feedback", self.feedback, FEEDBACKS)
         _choice("update rate", self.update, UPDATES)
         _choice("kernels", self.kernels, KERNELS)
@@ -271,6 +286,8 @@ class ControllerConfig:
             d["callback"] = as_law(self.factory())  # a fresh controller for each job
         if self.precision != "f64":
             d["precision"] = self.precision
+        if self.cnn_columns and self.feedback == "cnn":
+            d["cnn_columns_per_sample"] = self.cnn_columns
         return d
 
     def to_dict(self) -> dict[str, Any]:
@@ -286,6 +303,7 @@ class ControllerConfig:
             **({"factory": _qualname(self.factory)} if self.factory is not None else {}),
             # Only when not the default, so the records of f64 runs are unchanged.
             **({"precision": self.precision} if self.precision != "f64" else {}),
+            **({"cnn_columns": self.cnn_columns} if self.cnn_columns else {}),
         }
 
 

@@ -58,6 +58,7 @@ fn main() {
             target: TargetSource::Feedback,
             u_scale: lvadcore::closed_loop::DEFAULT_U_SCALE,
             precision: lvadcore::closed_loop::Precision::F64,
+            cnn_columns_per_sample: 0,
         };
         let mut times = Vec::with_capacity(reps);
         for _ in 0..reps {

@@ -190,6 +190,7 @@ fn settings<T: Real>(
     feedback: lvadcore_rt::Feedback,
     rate: UpdateRate,
     target: TargetSource,
+    cnn_columns_per_sample: usize,
 ) -> LoopSettings<T> {
     LoopSettings {
         fs: T::of(fs),
@@ -200,7 +201,7 @@ fn settings<T: Real>(
             TargetSource::Measured => RtTarget::Given,
             TargetSource::Feedback => RtTarget::Feedback,
         },
-        cnn_columns_per_sample: 0,
+        cnn_columns_per_sample,
     }
 }
 
@@ -369,6 +370,10 @@ pub struct ControllerSpec {
     pub u_scale: f64,
     /// The float type of the real-time path (f64 unless asked).
     pub precision: Precision,
+    /// The firmware CNN's work per sample, in columns (0 = each estimate whole in the sample that
+    /// confirms its peak; N >= 12 spreads it over the next samples, so it arrives that much later:
+    /// the runtime's `cnn_columns_per_sample`). Only with `Precision::F32` and the CNN.
+    pub cnn_columns_per_sample: usize,
 }
 
 impl ControllerSpec {
@@ -431,7 +436,8 @@ impl ControllerSpec {
         feedback: lvadcore_rt::Feedback,
         supervisor: &SupervisorSettings,
     ) -> Result<Box<Loop<T, E>>> {
-        let settings = settings(fs, self.scale(), feedback, self.rate, self.target);
+        let cols = self.cnn_columns_per_sample;
+        let settings = settings(fs, self.scale(), feedback, self.rate, self.target, cols);
         let l = Loop::new(self.law(fs)?, est, settings, supervisor.to_rt()?).map_err(rt_error)?;
         Ok(Box::new(l))
     }
@@ -446,6 +452,15 @@ impl ControllerSpec {
                 "u_scale",
                 self.u_scale,
                 "finite, 0.001 <= u_scale <= 1e6 rpm per unit",
+            ));
+        }
+        if self.cnn_columns_per_sample != 0
+            && !(self.precision == Precision::F32 && matches!(self.feedback, Feedback::Cnn(_)))
+        {
+            return Err(Error::invalid(
+                "cnn_columns_per_sample",
+                self.cnn_columns_per_sample as f64,
+                "0 unless the CNN feedback runs in precision f32 (the firmware's CNN)",
             ));
         }
         let mut supervisor = self.supervisor;

@@ -450,6 +450,7 @@ fn controller_from_dict(d: &Bound<'_, PyDict>, cache: &mut ModelCache) -> PyResu
         target,
         u_scale,
         precision,
+        cnn_columns_per_sample: get(d, "cnn_columns_per_sample", Some(0usize))?,
     })
 }
 

@@ -20,6 +20,7 @@ fn spec(imp: Impairments) -> ControllerSpec {
         target: lvadcore::closed_loop::TargetSource::Feedback,
         u_scale: DEFAULT_U_SCALE,
         precision: lvadcore::closed_loop::Precision::F64,
+        cnn_columns_per_sample: 0,
     }
 }
 

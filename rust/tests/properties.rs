@@ -188,6 +188,7 @@ proptest! {
             target: TargetSource::Feedback,
             u_scale,
             precision: lvadcore::closed_loop::Precision::F64,
+            cnn_columns_per_sample: 0,
         };
         let cfg = SimConfig::default();
         let mut c = spec.build(cfg.fs).unwrap();

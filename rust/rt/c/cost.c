@@ -1,7 +1,10 @@
 /* The runtime's cost per sample, measured as firmware calls it (benchmarks/embedded.py runs this).
  *
- *   cost TRACE FIRST COUNT SINGLES FLAGS
+ *   cost TRACE FIRST COUNT SINGLES FLAGS [COLUMNS]
  *
+ * COLUMNS (default 0) is the configuration's cnn_columns_per_sample: with N >= 12 each estimate is
+ * spread over the samples after its peak, and the steps that do that work are the ones to count
+ * alone (SINGLES large enough to cover some beats).
  * Replays TRACE like replay.c. Run natively, it finds the steps that end a CNN estimate and writes
  * their flags to FLAGS (and measures the stack). Run again under valgrind --tool=callgrind
  * --collect-atstart=no with the same arguments, it reads FLAGS and collects the instructions of the
@@ -43,6 +46,7 @@ __attribute__((noinline)) static size_t scan(void) {
 
 static FILE *trace;
 static unsigned long n, start;
+static uint32_t columns;
 static float speed, target;
 
 /* One pass over the trace from a fresh state. `est` (pass 1) records which steps ended a CNN
@@ -52,6 +56,7 @@ static int pass(uint8_t *est, int measure, unsigned long first, unsigned long co
                 size_t *deepest) {
     LvadRtConfig cfg;
     lvad_rt_config_default(&cfg);
+    cfg.cnn_columns_per_sample = columns;
     if (lvad_rt_init(&state, &cfg, &lvad_model) != LVAD_RT_OK) return 1;
     rewind(trace);
     if (fscanf(trace, "lvadcore-trace 1 %lu %lu %f %f", &n, &start, &speed, &target) != 4) return 2;
@@ -91,10 +96,11 @@ static int pass(uint8_t *est, int measure, unsigned long first, unsigned long co
 }
 
 int main(int argc, char **argv) {
-    if (argc != 6) {
-        fprintf(stderr, "usage: %s TRACE FIRST COUNT SINGLES FLAGS\n", argv[0]);
+    if (argc != 6 && argc != 7) {
+        fprintf(stderr, "usage: %s TRACE FIRST COUNT SINGLES FLAGS [COLUMNS]\n", argv[0]);
         return 2;
     }
+    columns = argc == 7 ? (uint32_t)strtoul(argv[6], NULL, 10) : 0;
     trace = fopen(argv[1], "r");
     unsigned long first = strtoul(argv[2], NULL, 10), count = strtoul(argv[3], NULL, 10);
     unsigned long singles = strtoul(argv[4], NULL, 10);
