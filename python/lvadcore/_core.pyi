@@ -113,6 +113,8 @@ class _Controller(TypedDict, total=False):
     target: Literal["measured", "feedback"]
     supervisor: dict[str, float | int | bool]
     impairments: dict[str, float | int]
+    precision: Literal["f64", "f32"]
+    cnn_columns_per_sample: int
 
 class _Job(TypedDict, total=False):
     params: Required[Sequence[float]]
