@@ -171,8 +171,10 @@ class ControllerConfig:
     def __post_init__(self) -> None:
         _choice("control law", self.law, LAWS)
         _choice("precision", self.precision, PRECISIONS)
-        if isinstance(self.cnn_columns, bool) or not isinstance(self.cnn_columns, int) or not (
-            self.cnn_columns == 0 or (self.cnn_columns >= 12 and self.precision == "f32")
+        if (
+            isinstance(self.cnn_columns, bool)
+            or not isinstance(self.cnn_columns, int)
+            or not (self.cnn_columns == 0 or (self.cnn_columns >= 12 and self.precision == "f32"))
         ):
             raise InvalidValueError(
                 f"invalid value for 'cnn_columns': {self.cnn_columns!r} (allowed: 0, or an integer >= 12 "
