@@ -47,10 +47,12 @@ from lvadcore.control import ControllerConfig
 from lvadcore.errors import FormatError, InvalidValueError
 from lvadcore.export import model_identity, training_cohorts
 from lvadcore.metrics import COLUMNS, agreement
+from lvadcore.progress import grow
 from lvadcore.protocol import Protocol
 from lvadcore.result import CONGESTION_ABOVE_MMHG, SUCTION_BELOW_MMHG
+from lvadcore.result import inlet_suction as result_inlet_suction
 from lvadcore.scenarios import Interpretation, Scenario, select
-from lvadcore.screening import box_preloads, screen
+from lvadcore.screening import Screening, box_preloads, screen
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -375,7 +377,7 @@ def inlet_suction(beats: NDArray[np.float64]) -> NDArray[np.bool_]:
     """Per beat row (`_core.beat_columns()` order): whether the pump's inlet suction was active, i.e.
     LV pressure below p_suc for at least `_core.INLET_SUCTION_MIN_S` s of the beat (the model's own
     suction, rust/src/beats.rs)."""
-    return np.asarray(beats[:, _BC["inlet_suction_s"]] >= _core.INLET_SUCTION_MIN_S - 1e-12, dtype=bool)
+    return result_inlet_suction(beats[:, _BC["inlet_suction_s"]])
 
 
 def paper_protocol(protocol: Protocol | None) -> Protocol:
@@ -463,20 +465,20 @@ def evaluate(
         )
 
     try:
-        cohort, tuned, unusable, screening = screen(
+        cohort, tuned, unusable, screening, unseen = draw_test_cohort(
             n_patients,
             seed,
             proto,
+            model_path,
+            runs_per_patient=len(scs) * len(variants),
             spread=spread,
             preset=preset,
             factor_shape=factor_shape,
             threads=threads,
             bar=bar,
+            train_data=train_data,
+            train_seed=train_seed,
         )
-        unseen = _check_unseen(cohort, model_path, train_data, train_seed)
-        if bar is not None:
-            bar.total += len(tuned) * len(scs) * len(variants)
-            bar.refresh()
         for p, why in unusable.items():
             for sc in scs:
                 for var in variants:
@@ -532,6 +534,40 @@ def evaluate(
     if out is not None:
         ev = write(ev, out, figures=figures)
     return ev
+
+
+def draw_test_cohort(
+    n_patients: int,
+    seed: int,
+    protocol: Protocol,
+    model: Path,
+    *,
+    runs_per_patient: int,
+    spread: float,
+    preset: str,
+    factor_shape: float,
+    threads: int | None,
+    bar: Any,
+    train_data: str | Path | None = None,
+    train_seed: int | None = None,
+) -> tuple[Cohort, dict[int, dict[str, Any]], dict[int, str], Screening, dict[str, Any]]:
+    """The closed-loop studies' test cohort (evaluate, the fault campaign): drawn and tuned under
+    `protocol` (`lvadcore.screening.screen`), checked unseen by `model`'s training cohorts, and the
+    progress bar grown by its runs. Returns the cohort, each patient's tuning, the unusable
+    patients with their reasons, the screening and what the unseen check checked."""
+    cohort, tuned, unusable, screening = screen(
+        n_patients,
+        seed,
+        protocol,
+        spread=spread,
+        preset=preset,
+        factor_shape=factor_shape,
+        threads=threads,
+        bar=bar,
+    )
+    unseen = _check_unseen(cohort, model, train_data, train_seed)
+    grow(bar, len(tuned) * runs_per_patient)
+    return cohort, tuned, unusable, screening, unseen
 
 
 def _bar(progress: bool, total: int) -> Any:

@@ -620,10 +620,9 @@ def run_campaign(
     """
     from lvadcore.batch import stream
     from lvadcore.control import ControllerConfig
-    from lvadcore.evaluate import _bar, _check_unseen, paper_protocol
+    from lvadcore.evaluate import _bar, draw_test_cohort, paper_protocol
     from lvadcore.export import DEFAULT_MODEL
     from lvadcore.scenarios import Interpretation, select
-    from lvadcore.screening import screen
 
     t0 = time.perf_counter()
     n_patients = _check_int("patients", n_patients, 1)
@@ -655,20 +654,19 @@ def run_campaign(
         return {"patient_id": p, "scenario": sc, "fault": fault, "status": "failed", "error": why}
 
     try:
-        cohort, tuned, unusable, screening = screen(
+        cohort, tuned, unusable, screening, unseen = draw_test_cohort(
             n_patients,
             seed,
             proto,
+            model_path,
+            runs_per_patient=len(scs) * (1 + len(fault_list)),
             spread=spread,
             preset=preset,
             factor_shape=factor_shape,
             threads=threads,
             bar=bar,
+            train_seed=train_seed,
         )
-        unseen = _check_unseen(cohort, model_path, None, train_seed)
-        if bar is not None:
-            bar.total += len(tuned) * len(scs) * (1 + len(fault_list))
-            bar.refresh()
         for p, why in unusable.items():
             for sc in scs:
                 bases[(p, sc.name)] = failed(p, sc.name, "constant", why)

@@ -45,7 +45,7 @@ from lvadcore.control import ControllerConfig, FeedbackSource
 from lvadcore.errors import InvalidValueError
 from lvadcore.patient import Patient
 from lvadcore.protocol import Protocol as RunProtocol
-from lvadcore.result import CONGESTION_ABOVE_MMHG, SUCTION_BELOW_MMHG
+from lvadcore.result import CONGESTION_ABOVE_MMHG, SUCTION_BELOW_MMHG, inlet_suction
 from lvadcore.scenarios import Interpretation, Scenario, select
 
 if TYPE_CHECKING:
@@ -203,7 +203,7 @@ class ClosedLoopResult:
         df["index"] = df["index"].astype(np.int64)
         df["suction"] = df["preload"] < SUCTION_BELOW_MMHG
         df["congestion"] = df["preload"] > CONGESTION_ABOVE_MMHG
-        df["inlet_suction"] = df["inlet_suction_s"] >= _core.INLET_SUCTION_MIN_S - 1e-12
+        df["inlet_suction"] = inlet_suction(df["inlet_suction_s"])
         return df
 
     @property
@@ -230,7 +230,7 @@ class ClosedLoopResult:
         names = [c for c, _ in beat_specs()]
         rows = self.beat_rows[self.beat_rows[:, names.index("t_onset")] >= self.protocol.t_control]
         pre = rows[:, names.index("preload")]
-        inlet = rows[:, names.index("inlet_suction_s")] >= _core.INLET_SUCTION_MIN_S - 1e-12
+        inlet = inlet_suction(rows[:, names.index("inlet_suction_s")])
         return {
             "beats": len(rows),
             "suction_beats": int((pre < SUCTION_BELOW_MMHG).sum()),

@@ -35,4 +35,11 @@ def bar(progress: bool, total: int, **options: Any) -> Any:
     return tqdm(total=total, dynamic_ncols=True, **options)
 
 
-__all__ = ["bar", "interactive"]
+def grow(bar: Any, n: int) -> None:
+    """Add `n` units to a bar's total (work that is known only once a stage has run); no bar, no-op."""
+    if bar is not None and n:
+        bar.total = (bar.total or 0) + n
+        bar.refresh()
+
+
+__all__ = ["bar", "grow", "interactive"]

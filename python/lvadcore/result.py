@@ -22,6 +22,15 @@ if TYPE_CHECKING:
 SUCTION_BELOW_MMHG = 0.0
 CONGESTION_ABOVE_MMHG = 20.0
 
+
+def inlet_suction(seconds: Any) -> NDArray[np.bool_]:
+    """Per beat, from its `inlet_suction_s` (s): whether the pump's inlet suction was active, i.e. LV
+    pressure below p_suc for at least `_core.INLET_SUCTION_MIN_S` (docs/model.md, assumption 24)."""
+    from lvadcore import _core
+
+    return np.asarray(seconds, dtype=np.float64) >= _core.INLET_SUCTION_MIN_S - 1e-12
+
+
 # The headline figures with unit-suffixed keys (the CLI's --json and the demo table):
 # (key, beat column, label, unit).
 HEADLINE: tuple[tuple[str, str, str, str], ...] = (

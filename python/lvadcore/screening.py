@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 from lvadcore import _core, batch
 from lvadcore.cohort import Cohort, make_cohort
 from lvadcore.errors import IneligibleCohortError
+from lvadcore.progress import grow
 from lvadcore.protocol import Protocol
 
 #: At most this many draws per requested patient before a clinical cohort gives up (the measured
@@ -116,13 +117,6 @@ class Screening:
         }
 
 
-def _grow(bar: Any, n: int) -> None:
-    """Add `n` jobs to a progress bar's total (the tuning jobs of a batch)."""
-    if bar is not None and n:
-        bar.total = (bar.total or 0) + n
-        bar.refresh()
-
-
 def rule_text(tuning: str, band: tuple[float, float] | None) -> str:
     if tuning == "paper" or band is None:
         return "paper: every draw kept, tuned to the CO/MAP box alone"
@@ -158,7 +152,7 @@ def screen(
         pids = [p for p in range(cohort.n) if p not in invalid]
         tuned: dict[int, dict[str, Any]] = {}
         jobs = [protocol.tune_job(cohort.params(p)) for p in pids]
-        _grow(bar, len(jobs))
+        grow(bar, len(jobs))
         for i, res, err in batch.stream(jobs, threads or 0, bar):
             if res is not None:
                 tuned[pids[i]] = res
@@ -190,7 +184,7 @@ def screen(
             except ValueError as e:
                 outcome[d] = (INVALID, str(e))
         jobs = [protocol.tune_job(stream_cohort.params(d)) for d in valid]
-        _grow(bar, len(jobs))
+        grow(bar, len(jobs))
         for i, res, err in batch.stream(jobs, threads or 0, bar):
             d = valid[i]
             if res is None:

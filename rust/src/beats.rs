@@ -97,19 +97,12 @@ impl Beat {
     }
 }
 
-/// A beat counts as an inlet-suction beat when the inlet suction is active (LV pressure below
+/// A beat counts as an inlet-suction beat (`lvadcore.result.inlet_suction`, which applies it to the
+/// beat column `inlet_suction_s`) when the inlet suction is active (LV pressure below
 /// `p_suc`) for at least this long, s: one period of the 200 Hz sample clock, two steps of the
 /// default 2.5 ms scheme. Shorter engagements are grazes of the threshold that no flow monitor
 /// sampling at the pump's rate could see; a suction event of the model lasts tens of ms.
 pub const INLET_SUCTION_MIN_S: f64 = 0.005;
-
-impl Beat {
-    /// Whether the pump's inlet suction was active in this beat (see [`INLET_SUCTION_MIN_S`]).
-    #[must_use]
-    pub fn inlet_suction(&self) -> bool {
-        self.inlet_suction_s >= INLET_SUCTION_MIN_S - 1e-12
-    }
-}
 
 /// Accumulates the current beat and emits completed ones.
 #[derive(Debug, Clone, Default)]

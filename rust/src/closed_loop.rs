@@ -147,22 +147,30 @@ impl Estimator<f64> for HostCnn {
 /// The runtime's CNN on weights the simulator owns.
 pub type FirmwareCnn = CnnEstimator<f32, Arc<[f32]>>;
 
-/// The impairments between the CNN and the loop, the estimate log, and a custom law.
-struct Tap<'a> {
-    impairer: &'a mut Impairer,
-    estimates: &'a mut Vec<Estimate>,
-    t: f64,
+/// What the simulator keeps around the runtime's loop: the impairments between the CNN and the
+/// loop, the estimate log, the last onset, and a custom law.
+struct Host {
     fs: f64,
+    impairer: Impairer,
     last_onset: Option<(f64, f64)>,
-    custom: Option<&'a Arc<dyn CustomLaw>>,
+    custom: Option<Arc<dyn CustomLaw>>,
+    /// Every CNN estimate (from t = 0), paired with the measured preload of its beat.
+    estimates: Vec<Estimate>,
+}
+
+/// The loop's hooks into the host at time `t`.
+struct Tap<'a> {
+    host: &'a mut Host,
+    t: f64,
 }
 
 impl<T: Real> Hooks<T> for Tap<'_> {
     fn estimate(&mut self, peak: u64, v: T) -> T {
-        let (t_onset, measured) = self.last_onset.unwrap_or((f64::NAN, f64::NAN));
-        let seen = self.impairer.estimate(self.t, v.to_f64());
-        self.estimates.push(Estimate {
-            t_peak: peak as f64 / self.fs,
+        let h = &mut *self.host;
+        let (t_onset, measured) = h.last_onset.unwrap_or((f64::NAN, f64::NAN));
+        let seen = h.impairer.estimate(self.t, v.to_f64());
+        h.estimates.push(Estimate {
+            t_peak: peak as f64 / h.fs,
             t_onset,
             estimate: seen,
             measured,
@@ -171,13 +179,13 @@ impl<T: Real> Hooks<T> for Tap<'_> {
     }
 
     fn law_step(&mut self, preload: T, target: T, speed: T) -> T {
-        self.custom.map_or(speed, |c| {
+        self.host.custom.as_ref().map_or(speed, |c| {
             T::of(c.step(self.t, preload.to_f64(), target.to_f64(), speed.to_f64()))
         })
     }
 
     fn law_reset(&mut self, speed: T, preload: T) {
-        if let Some(c) = self.custom {
+        if let Some(c) = &self.host.custom {
             c.reset(speed.to_f64(), preload.to_f64());
         }
     }
@@ -229,12 +237,7 @@ macro_rules! with_loop {
 pub struct PreloadController {
     inner: Inner,
     name: &'static str,
-    fs: f64,
-    impairer: Impairer,
-    last_onset: Option<(f64, f64)>,
-    custom: Option<Arc<dyn CustomLaw>>,
-    /// Every CNN estimate (from t = 0), paired with the measured preload of its beat.
-    pub estimates: Vec<Estimate>,
+    host: Host,
     modes: Vec<ModeChange>,
 }
 
@@ -268,11 +271,11 @@ impl PreloadController {
         let (supervised, spikes_rejected) =
             with_loop!(&self.inner, l => (l.supervisor.limited, l.supervisor.spikes_rejected));
         LoopReport {
-            estimates: self.estimates,
+            estimates: self.host.estimates,
             modes: self.modes,
             supervised,
             spikes_rejected,
-            fault_seen_t: self.impairer.first_effect,
+            fault_seen_t: self.host.impairer.first_effect,
         }
     }
 
@@ -285,34 +288,26 @@ impl PreloadController {
 
 impl Controller for PreloadController {
     fn observe(&mut self, obs: &SampleObs<'_>) {
-        let q = self.impairer.flow(obs.t, obs.q_p);
+        let q = self.host.impairer.flow(obs.t, obs.q_p);
         if let Some(on) = obs.new_onset {
-            self.last_onset = Some(on);
+            self.host.last_onset = Some(on);
         }
         let measured = matches!(self.inner, Inner::Measured64(_) | Inner::Measured32(_));
         let onset = match obs.new_onset {
-            Some(on) if measured => Some(self.impairer.estimate(obs.t, on.1)),
+            Some(on) if measured => Some(self.host.impairer.estimate(obs.t, on.1)),
             _ => None,
         };
         let mut tap = Tap {
-            impairer: &mut self.impairer,
-            estimates: &mut self.estimates,
+            host: &mut self.host,
             t: obs.t,
-            fs: self.fs,
-            last_onset: self.last_onset,
-            custom: self.custom.as_ref(),
         };
         with_loop!(&mut self.inner, l => observe_in(l, obs, q, onset, &mut tap, &mut self.modes));
     }
 
     fn start(&mut self, t: f64, speed: f64, target_preload: f64) {
         let mut tap = Tap {
-            impairer: &mut self.impairer,
-            estimates: &mut self.estimates,
+            host: &mut self.host,
             t,
-            fs: self.fs,
-            last_onset: self.last_onset,
-            custom: self.custom.as_ref(),
         };
         with_loop!(&mut self.inner, l => l.start(
             Real::of(speed),
@@ -324,12 +319,8 @@ impl Controller for PreloadController {
 
     fn update(&mut self, obs: &SampleObs<'_>, applied: f64) -> f64 {
         let mut tap = Tap {
-            impairer: &mut self.impairer,
-            estimates: &mut self.estimates,
+            host: &mut self.host,
             t: obs.t,
-            fs: self.fs,
-            last_onset: self.last_onset,
-            custom: self.custom.as_ref(),
         };
         with_loop!(&mut self.inner, l => {
             let u = l.update(Real::of(applied), &mut tap).to_f64();
@@ -509,14 +500,16 @@ impl ControllerSpec {
         Ok(PreloadController {
             inner,
             name,
-            fs,
-            impairer,
-            last_onset: None,
-            custom: match &self.law {
-                LawSpec::Custom(c) => Some(Arc::clone(c)),
-                _ => None,
+            host: Host {
+                fs,
+                impairer,
+                last_onset: None,
+                custom: match &self.law {
+                    LawSpec::Custom(c) => Some(Arc::clone(c)),
+                    _ => None,
+                },
+                estimates: Vec::with_capacity(256),
             },
-            estimates: Vec::with_capacity(256),
             modes: Vec::with_capacity(16),
         })
     }
